@@ -1,0 +1,596 @@
+"""Versioned binary wire format and MQTT topic scheme for the swarm (DESIGN.md §3.8).
+
+Every message is little-endian ``struct`` data: a 16-byte common header, a body whose layout is fixed by
+``(version, msg_type)``, and a 4-byte CRC-32 (``zlib.crc32``) of everything before it::
+
+    header  <BBHId   version u8 | msg_type u8 | sender u16 | seq u32 | timestamp f64 (s, UNIX epoch)
+    body    (per type, below)
+    trailer <I       crc32 of header + body
+
+``sender`` is the agent id (0..65534) of the publisher; the ground station is ``GROUND_STATION_ID``
+(65535). Sequence numbers count per (sender, message type) and start anywhere; timestamps are the
+sender's wall clock (``time.time()``) at the moment the data is valid.
+
+Bodies (version 1), total sizes with header and CRC:
+
+    STATE   (69 B)  lat_deg f64, lon_deg f64, alt_m f64 (WGS-84 ellipsoidal height, pymap3d's ``h``),
+                    v_n f64, v_e f64, v_d f64 (m/s, NED), mode u8 (``Mode``)
+    TARGET  (150 B) target_id u16, p_n p_e p_d f64 (m, NED about the swarm's geodetic origin, the
+                    ground station), v_n v_e v_d f64 (m/s), covariance of [p_n, p_e, v_n, v_e]
+                    as its upper triangle row by row, 10 f64 (c00 c01 c02 c03 c11 c12 c13 c22 c23 c33)
+    COMMAND (32 B + payload) command_id u32, kind u8 (``CommandKind``), address_kind u8
+                    (``AddressKind``), address_id u16 (agent id / group id / 0 for all),
+                    target_id u16 (LOCK: the target to lock onto; otherwise NO_TARGET),
+                    payload_len u16, payload (FORMATION: UTF-8 JSON ``{"name": str, "params":
+                    {str: float | [float, ...]}}``, at most ``MAX_PAYLOAD`` bytes; otherwise empty)
+    ACK     (25 B)  command_id u32, status u8 (``AckStatus``)
+    STATUS  (22 B)  link u8 (``LinkStatus``), mode u8 (``Mode``)
+
+The CRC catches corruption (any single-bit flip, bursts up to 32 bits); it is not authentication: who may
+publish what is enforced by the broker (credentials + ACL, optional TLS, see ``broker.py``).
+
+Topics (``<swarm>`` matches ``[A-Za-z0-9_-]{1,64}``)::
+
+    encircle/<swarm>/state/<agent_id>        STATE from that agent (20 Hz)
+    encircle/<swarm>/status/<agent_id>       STATUS from that agent
+    encircle/<swarm>/ack/<agent_id>          ACK from that agent
+    encircle/<swarm>/target/<source_id>      TARGET estimates from that reconnaissance agent
+    encircle/<swarm>/cmd/agent/<agent_id>    COMMAND for one agent      (ground station only)
+    encircle/<swarm>/cmd/group/<group_id>    COMMAND for a hunter group (ground station only)
+    encircle/<swarm>/cmd/all                 COMMAND for every agent    (ground station only)
+
+A command for several agents is published once per agent topic with the same ``command_id``; each agent
+acknowledges it on its own ack topic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+import zlib
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Union
+
+PROTOCOL_VERSION = 1
+TOPIC_ROOT = "encircle"
+GROUND_STATION_ID = 0xFFFF
+MAX_AGENT_ID = 0xFFFE
+NO_TARGET = 0xFFFF
+MAX_PAYLOAD = 1024
+MAX_SEQ = 0xFFFFFFFF
+
+
+class MsgType(IntEnum):
+    STATE = 1
+    TARGET = 2
+    COMMAND = 3
+    ACK = 4
+    STATUS = 5
+
+
+class Mode(IntEnum):
+    IDLE = 0
+    TAKEOFF = 1
+    HOVER = 2
+    FORMATION = 3
+    TRACKING = 4
+    LANDING = 5
+    RETURNING = 6
+    LANDED = 7
+    EMERGENCY = 8
+
+
+class CommandKind(IntEnum):
+    LOCK = 1
+    LAND = 2
+    RETURN = 3
+    FORMATION = 4
+
+
+class AddressKind(IntEnum):
+    AGENT = 0
+    GROUP = 1
+    ALL = 2
+
+
+class AckStatus(IntEnum):
+    RECEIVED = 0
+    ACCEPTED = 1
+    COMPLETED = 2
+    REJECTED = 3
+    FAILED = 4
+
+
+class LinkStatus(IntEnum):
+    OFFLINE = 0
+    ONLINE = 1
+    DEGRADED = 2
+
+
+HEADER = struct.Struct("<BBHId")
+CRC = struct.Struct("<I")
+_STATE_BODY = struct.Struct("<6dB")
+_TARGET_BODY = struct.Struct("<H6d10d")
+_COMMAND_BODY = struct.Struct("<IBBHHH")
+_ACK_BODY = struct.Struct("<IB")
+_STATUS_BODY = struct.Struct("<BB")
+
+#: exact encoded size per type (COMMAND: size without payload)
+SIZES = {
+    MsgType.STATE: HEADER.size + _STATE_BODY.size + CRC.size,
+    MsgType.TARGET: HEADER.size + _TARGET_BODY.size + CRC.size,
+    MsgType.COMMAND: HEADER.size + _COMMAND_BODY.size + CRC.size,
+    MsgType.ACK: HEADER.size + _ACK_BODY.size + CRC.size,
+    MsgType.STATUS: HEADER.size + _STATUS_BODY.size + CRC.size,
+}
+
+
+class DecodeError(ValueError):
+    """Raised by ``decode`` on bytes that are not a valid message; ``reason`` is a ``Reason`` value."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+# --------------------------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True, slots=True)
+class StateMessage:
+    agent_id: int
+    seq: int
+    timestamp: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    v_n: float
+    v_e: float
+    v_d: float
+    mode: Mode = Mode.IDLE
+    msg_type = MsgType.STATE
+
+    @property
+    def sender(self) -> int:
+        return self.agent_id
+
+    @property
+    def speed(self) -> float:
+        return math.sqrt(self.v_n * self.v_n + self.v_e * self.v_e + self.v_d * self.v_d)
+
+    @classmethod
+    def from_ned(cls, agent_id: int, seq: int, timestamp: float, p_ned, v_ned,
+                 origin: tuple[float, float, float], mode: Mode = Mode.IDLE) -> "StateMessage":
+        """Build from a NED position/velocity about ``origin`` = (lat_deg, lon_deg, h_m) (pymap3d)."""
+        import pymap3d
+
+        lat, lon, h = pymap3d.ned2geodetic(float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), *origin)
+        return cls(agent_id, seq, timestamp, float(lat), float(lon), float(h),
+                   float(v_ned[0]), float(v_ned[1]), float(v_ned[2]), Mode(mode))
+
+    def position_ned(self, origin: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Position in NED (m) about ``origin`` = (lat_deg, lon_deg, h_m) (pymap3d, WGS-84)."""
+        import pymap3d
+
+        n, e, d = pymap3d.geodetic2ned(self.lat_deg, self.lon_deg, self.alt_m, *origin)
+        return float(n), float(e), float(d)
+
+    def velocity_ned(self) -> tuple[float, float, float]:
+        return self.v_n, self.v_e, self.v_d
+
+
+@dataclass(frozen=True, slots=True)
+class TargetEstimateMessage:
+    source_id: int
+    target_id: int
+    seq: int
+    timestamp: float
+    p_ned: tuple[float, float, float]
+    v_ned: tuple[float, float, float]
+    #: covariance of [p_n, p_e, v_n, v_e], upper triangle row by row (10 values)
+    cov_upper: tuple[float, ...] = (0.0,) * 10
+    msg_type = MsgType.TARGET
+
+    @property
+    def sender(self) -> int:
+        return self.source_id
+
+    @staticmethod
+    def pack_covariance(cov) -> tuple[float, ...]:
+        """4x4 (or 2x2 position-only, velocity block left zero) covariance -> 10-value upper triangle."""
+        rows = [list(map(float, r)) for r in cov]
+        n = len(rows)
+        if n not in (2, 4) or any(len(r) != n for r in rows):
+            raise ValueError("covariance must be 2x2 or 4x4")
+        full = [[0.0] * 4 for _ in range(4)]
+        for i in range(n):
+            for j in range(n):
+                full[i][j] = rows[i][j]
+        return tuple(full[i][j] for i in range(4) for j in range(i, 4))
+
+    def covariance(self) -> list[list[float]]:
+        """The full symmetric 4x4 covariance of [p_n, p_e, v_n, v_e]."""
+        full = [[0.0] * 4 for _ in range(4)]
+        k = 0
+        for i in range(4):
+            for j in range(i, 4):
+                full[i][j] = full[j][i] = self.cov_upper[k]
+                k += 1
+        return full
+
+
+@dataclass(frozen=True, slots=True)
+class FormationSpec:
+    """Payload of a FORMATION command: a formation name and numeric parameters (SI units)."""
+
+    name: str
+    params: dict[str, Union[float, tuple[float, ...]]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class CommandMessage:
+    command_id: int
+    seq: int
+    timestamp: float
+    kind: CommandKind
+    address_kind: AddressKind = AddressKind.ALL
+    address_id: int = 0
+    target_id: int = NO_TARGET
+    formation: FormationSpec | None = None
+    issuer_id: int = GROUND_STATION_ID
+    msg_type = MsgType.COMMAND
+
+    @property
+    def sender(self) -> int:
+        return self.issuer_id
+
+    def addresses(self, agent_id: int, group_id: int | None) -> bool:
+        """Whether this command is meant for ``agent_id`` (member of ``group_id``)."""
+        if self.address_kind == AddressKind.ALL:
+            return True
+        if self.address_kind == AddressKind.AGENT:
+            return self.address_id == agent_id
+        return group_id is not None and self.address_id == group_id
+
+
+@dataclass(frozen=True, slots=True)
+class AckMessage:
+    agent_id: int
+    command_id: int
+    status: AckStatus
+    seq: int = 0
+    timestamp: float = 0.0
+    msg_type = MsgType.ACK
+
+    @property
+    def sender(self) -> int:
+        return self.agent_id
+
+
+@dataclass(frozen=True, slots=True)
+class StatusMessage:
+    agent_id: int
+    seq: int
+    timestamp: float
+    link: LinkStatus = LinkStatus.ONLINE
+    mode: Mode = Mode.IDLE
+    msg_type = MsgType.STATUS
+
+    @property
+    def sender(self) -> int:
+        return self.agent_id
+
+
+Message = Union[StateMessage, TargetEstimateMessage, CommandMessage, AckMessage, StatusMessage]
+
+
+# --------------------------------------------------------------------------------------------- encoding
+
+
+def _finish(header_body: bytes) -> bytes:
+    return header_body + CRC.pack(zlib.crc32(header_body))
+
+
+def _header(msg_type: MsgType, sender: int, seq: int, timestamp: float) -> bytes:
+    return HEADER.pack(PROTOCOL_VERSION, int(msg_type), sender, seq, timestamp)
+
+
+def _payload_to_json(spec: FormationSpec) -> bytes:
+    params: dict[str, object] = {}
+    for k, v in spec.params.items():
+        params[str(k)] = [float(x) for x in v] if isinstance(v, (list, tuple)) else float(v)
+    data = json.dumps({"name": spec.name, "params": params}, separators=(",", ":"),
+                      allow_nan=False).encode("utf-8")
+    if len(data) > MAX_PAYLOAD:
+        raise ValueError(f"formation payload is {len(data)} bytes, at most {MAX_PAYLOAD}")
+    return data
+
+
+def encode(msg: Message) -> bytes:
+    """Encode a message. Raises ``struct.error``/``ValueError`` on values that do not fit the layout."""
+    if isinstance(msg, StateMessage):
+        return _finish(_header(MsgType.STATE, msg.agent_id, msg.seq, msg.timestamp) + _STATE_BODY.pack(
+            msg.lat_deg, msg.lon_deg, msg.alt_m, msg.v_n, msg.v_e, msg.v_d, int(msg.mode)))
+    if isinstance(msg, TargetEstimateMessage):
+        if len(msg.cov_upper) != 10:
+            raise ValueError("cov_upper must have 10 values")
+        return _finish(_header(MsgType.TARGET, msg.source_id, msg.seq, msg.timestamp) + _TARGET_BODY.pack(
+            msg.target_id, *msg.p_ned, *msg.v_ned, *msg.cov_upper))
+    if isinstance(msg, CommandMessage):
+        payload = b""
+        if msg.kind == CommandKind.FORMATION:
+            if msg.formation is None:
+                raise ValueError("a FORMATION command needs a FormationSpec")
+            payload = _payload_to_json(msg.formation)
+        return _finish(_header(MsgType.COMMAND, msg.issuer_id, msg.seq, msg.timestamp) + _COMMAND_BODY.pack(
+            msg.command_id, int(msg.kind), int(msg.address_kind), msg.address_id, msg.target_id,
+            len(payload)) + payload)
+    if isinstance(msg, AckMessage):
+        return _finish(_header(MsgType.ACK, msg.agent_id, msg.seq, msg.timestamp) + _ACK_BODY.pack(
+            msg.command_id, int(msg.status)))
+    if isinstance(msg, StatusMessage):
+        return _finish(_header(MsgType.STATUS, msg.agent_id, msg.seq, msg.timestamp) + _STATUS_BODY.pack(
+            int(msg.link), int(msg.mode)))
+    raise TypeError(f"not a message: {type(msg).__name__}")
+
+
+# --------------------------------------------------------------------------------------------- decoding
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,32}$")
+
+
+def _enum(cls, value: int, what: str):
+    try:
+        return cls(value)
+    except ValueError:
+        raise DecodeError("malformed", f"unknown {what} {value}") from None
+
+
+def _finite(values, what: str) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise DecodeError("non_finite", f"{what} is {v}")
+
+
+def _parse_formation(payload: bytes) -> FormationSpec:
+    def no_constants(c: str):
+        raise DecodeError("non_finite", f"formation payload contains {c}")
+
+    try:
+        obj = json.loads(payload.decode("utf-8"), parse_constant=no_constants)
+    except DecodeError:
+        raise
+    except Exception as exc:  # UnicodeDecodeError, JSONDecodeError, RecursionError ...
+        raise DecodeError("malformed", f"formation payload is not JSON: {type(exc).__name__}") from None
+    if not isinstance(obj, dict) or set(obj) - {"name", "params"} or not isinstance(obj.get("name"), str):
+        raise DecodeError("malformed", "formation payload must be {'name': str, 'params': {...}}")
+    name = obj["name"]
+    if not _NAME_RE.match(name):
+        raise DecodeError("malformed", "formation name must match [A-Za-z0-9_.-]{1,32}")
+    raw = obj.get("params", {})
+    if not isinstance(raw, dict):
+        raise DecodeError("malformed", "formation params must be an object")
+    params: dict[str, Union[float, tuple[float, ...]]] = {}
+    for k, v in raw.items():
+        if not _NAME_RE.match(k):
+            raise DecodeError("malformed", "formation parameter names must match [A-Za-z0-9_.-]{1,32}")
+        if isinstance(v, bool):
+            raise DecodeError("malformed", f"formation parameter {k} is a bool")
+        if isinstance(v, (int, float)):
+            v = float(v)
+            _finite([v], f"formation parameter {k}")
+            params[k] = v
+        elif isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            vals = tuple(float(x) for x in v)
+            _finite(vals, f"formation parameter {k}")
+            params[k] = vals
+        else:
+            raise DecodeError("malformed", f"formation parameter {k} must be a number or a list of numbers")
+    return FormationSpec(name, params)
+
+
+def peek_type(data: bytes) -> MsgType | None:
+    """The message type byte, if the data has a known version and type; else ``None``."""
+    if len(data) < 2 or data[0] != PROTOCOL_VERSION:
+        return None
+    try:
+        return MsgType(data[1])
+    except ValueError:
+        return None
+
+
+def decode(data: bytes) -> Message:
+    """Decode one message; raises ``DecodeError`` (with a ``Reason`` string) on anything invalid.
+
+    Checks, in this order: length of the header, version, type, exact length, CRC, enum values and
+    finiteness of every float. Range, freshness, topic and replay checks are ``MessageValidator``'s job.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise DecodeError("malformed", f"payload is {type(data).__name__}, not bytes")
+    data = bytes(data)
+    n = len(data)
+    if n < 2:
+        raise DecodeError("wrong_length", f"{n} bytes")
+    if data[0] != PROTOCOL_VERSION:
+        raise DecodeError("wrong_version", f"version {data[0]}, expected {PROTOCOL_VERSION}")
+    mtype = _enum(MsgType, data[1], "message type")
+    size = SIZES[mtype]
+    if mtype == MsgType.COMMAND:
+        if n < size:
+            raise DecodeError("wrong_length", f"{n} bytes, a command has at least {size}")
+        plen = struct.unpack_from("<H", data, HEADER.size + _COMMAND_BODY.size - 2)[0]
+        if plen > MAX_PAYLOAD:
+            raise DecodeError("malformed", f"payload length {plen} > {MAX_PAYLOAD}")
+        size += plen
+    if n != size:
+        raise DecodeError("wrong_length", f"{n} bytes, a {mtype.name} message has {size}")
+    (crc,) = CRC.unpack_from(data, n - CRC.size)
+    if zlib.crc32(data[: n - CRC.size]) != crc:
+        raise DecodeError("malformed", "CRC mismatch")
+    _, _, sender, seq, ts = HEADER.unpack_from(data, 0)
+    _finite([ts], "timestamp")
+    off = HEADER.size
+    if mtype == MsgType.STATE:
+        lat, lon, alt, vn, ve, vd, mode = _STATE_BODY.unpack_from(data, off)
+        _finite([lat, lon, alt, vn, ve, vd], "state field")
+        return StateMessage(sender, seq, ts, lat, lon, alt, vn, ve, vd, _enum(Mode, mode, "mode"))
+    if mtype == MsgType.TARGET:
+        vals = _TARGET_BODY.unpack_from(data, off)
+        _finite(vals[1:], "target estimate field")
+        return TargetEstimateMessage(sender, vals[0], seq, ts, tuple(vals[1:4]), tuple(vals[4:7]),
+                                     tuple(vals[7:17]))
+    if mtype == MsgType.COMMAND:
+        cid, kind, akind, aid, tid, plen = _COMMAND_BODY.unpack_from(data, off)
+        kind = _enum(CommandKind, kind, "command kind")
+        akind = _enum(AddressKind, akind, "address kind")
+        payload = data[off + _COMMAND_BODY.size: off + _COMMAND_BODY.size + plen]
+        formation = None
+        if kind == CommandKind.FORMATION:
+            formation = _parse_formation(payload)
+        elif plen:
+            raise DecodeError("malformed", f"{kind.name} command carries a payload")
+        if kind == CommandKind.LOCK and tid == NO_TARGET:
+            raise DecodeError("malformed", "LOCK command without a target id")
+        return CommandMessage(cid, seq, ts, kind, akind, aid, tid, formation, sender)
+    if mtype == MsgType.ACK:
+        cid, status = _ACK_BODY.unpack_from(data, off)
+        return AckMessage(sender, cid, _enum(AckStatus, status, "ack status"), seq, ts)
+    link, mode = _STATUS_BODY.unpack_from(data, off)
+    return StatusMessage(sender, seq, ts, _enum(LinkStatus, link, "link status"), _enum(Mode, mode, "mode"))
+
+
+# --------------------------------------------------------------------------------------------- topics
+
+_SWARM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_TOPIC_KIND_TYPE = {"state": MsgType.STATE, "status": MsgType.STATUS, "ack": MsgType.ACK,
+                    "target": MsgType.TARGET, "cmd": MsgType.COMMAND}
+
+
+def _check_swarm(swarm: str) -> str:
+    if not _SWARM_RE.match(swarm):
+        raise ValueError(f"swarm name {swarm!r} must match [A-Za-z0-9_-]{{1,64}}")
+    return swarm
+
+
+def _check_id(agent_id: int) -> int:
+    if not (isinstance(agent_id, int) and 0 <= agent_id <= MAX_AGENT_ID):
+        raise ValueError(f"agent id {agent_id!r} must be an int in 0..{MAX_AGENT_ID}")
+    return agent_id
+
+
+def swarm_prefix(swarm: str) -> str:
+    return f"{TOPIC_ROOT}/{_check_swarm(swarm)}"
+
+
+def state_topic(swarm: str, agent_id: int) -> str:
+    return f"{swarm_prefix(swarm)}/state/{_check_id(agent_id)}"
+
+
+def status_topic(swarm: str, agent_id: int) -> str:
+    return f"{swarm_prefix(swarm)}/status/{_check_id(agent_id)}"
+
+
+def ack_topic(swarm: str, agent_id: int) -> str:
+    return f"{swarm_prefix(swarm)}/ack/{_check_id(agent_id)}"
+
+
+def target_topic(swarm: str, source_id: int) -> str:
+    return f"{swarm_prefix(swarm)}/target/{_check_id(source_id)}"
+
+
+def command_topic(swarm: str, address_kind: AddressKind = AddressKind.ALL, address_id: int = 0) -> str:
+    if address_kind == AddressKind.ALL:
+        return f"{swarm_prefix(swarm)}/cmd/all"
+    what = "agent" if address_kind == AddressKind.AGENT else "group"
+    return f"{swarm_prefix(swarm)}/cmd/{what}/{_check_id(address_id)}"
+
+
+def topic_for(swarm: str, msg: Message) -> str:
+    """The topic a message is published on."""
+    if isinstance(msg, StateMessage):
+        return state_topic(swarm, msg.agent_id)
+    if isinstance(msg, StatusMessage):
+        return status_topic(swarm, msg.agent_id)
+    if isinstance(msg, AckMessage):
+        return ack_topic(swarm, msg.agent_id)
+    if isinstance(msg, TargetEstimateMessage):
+        return target_topic(swarm, msg.source_id)
+    if isinstance(msg, CommandMessage):
+        return command_topic(swarm, msg.address_kind, msg.address_id)
+    raise TypeError(f"not a message: {type(msg).__name__}")
+
+
+def subscriptions(swarm: str, agent_id: int | None = None, group_id: int | None = None) -> list[str]:
+    """Topic filters an agent subscribes to (``agent_id=None``: the ground station, everything)."""
+    p = swarm_prefix(swarm)
+    if agent_id is None:
+        return [f"{p}/#"]
+    subs = [f"{p}/state/+", f"{p}/target/+", f"{p}/cmd/agent/{_check_id(agent_id)}", f"{p}/cmd/all"]
+    if group_id is not None:
+        subs.append(f"{p}/cmd/group/{_check_id(group_id)}")
+    return subs
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    swarm: str
+    msg_type: MsgType
+    #: sender id for state/status/ack/target; for commands, the address id (0 for all)
+    sender_id: int | None
+    address_kind: AddressKind | None = None
+
+    @property
+    def address_id(self) -> int | None:
+        return self.sender_id if self.msg_type == MsgType.COMMAND else None
+
+
+def _parse_id(s: str) -> int | None:
+    if not s.isascii() or not s.isdigit() or (len(s) > 1 and s[0] == "0") or len(s) > 5:
+        return None
+    v = int(s)
+    return v if v <= MAX_AGENT_ID else None
+
+
+def parse_topic(topic: str) -> TopicInfo | None:
+    """Parse a topic of the scheme; ``None`` for anything else (never raises)."""
+    if not isinstance(topic, str):
+        return None
+    parts = topic.split("/")
+    if len(parts) < 4 or parts[0] != TOPIC_ROOT or not _SWARM_RE.match(parts[1]):
+        return None
+    swarm, kind = parts[1], parts[2]
+    mtype = _TOPIC_KIND_TYPE.get(kind)
+    if mtype is None:
+        return None
+    if mtype == MsgType.COMMAND:
+        if len(parts) == 4 and parts[3] == "all":
+            return TopicInfo(swarm, mtype, 0, AddressKind.ALL)
+        if len(parts) == 5 and parts[3] in ("agent", "group"):
+            aid = _parse_id(parts[4])
+            if aid is None:
+                return None
+            return TopicInfo(swarm, mtype, aid,
+                             AddressKind.AGENT if parts[3] == "agent" else AddressKind.GROUP)
+        return None
+    if len(parts) != 4:
+        return None
+    sid = _parse_id(parts[3])
+    return None if sid is None else TopicInfo(swarm, mtype, sid)
+
+
+class SequenceCounter:
+    """Per-(sender, type) sequence numbers for a publisher: ``next()`` returns 0, 1, 2, ..."""
+
+    def __init__(self, start: int = 0):
+        self._next = start
+
+    def next(self) -> int:
+        v = self._next
+        if v > MAX_SEQ:
+            raise OverflowError("sequence number exhausted (u32)")
+        self._next += 1
+        return v

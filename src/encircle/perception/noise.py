@@ -1,0 +1,218 @@
+"""Error models for detection and localization (DESIGN §3.6–3.7), as pydantic models.
+
+The paper reports real-flight localization errors (Table 3) but no error budget; these models make the
+simulated error sources explicit and configurable. All fields are SI except those named ``_deg`` / ``_px``.
+
+* :class:`CameraProfile` — image size, field of view, mount tilt.
+* :class:`DetectionNoise` — what the camera-model detector does wrong: pixel noise, misses, false alarms.
+* :class:`PoseNoise` — what the localizer believes about the quadrotor's own pose: attitude noise and
+  bias, position noise with a sample-and-hold update rate (GNSS/RTK-like), height error (the depth source
+  of Eq. 40), and latency between the image and the telemetry it is paired with.
+* :class:`LocalizationNoiseProfile` — the three together; :data:`DEFAULT_PROFILE` is the issue's profile
+  (640×480, 70° HFOV, 2 px, 0.3°/axis, 2 cm / 3 cm, 5 cm height, 20 Hz, 5 % missed).
+
+:class:`PoseErrorModel` applies a :class:`PoseNoise` to true poses (vectorized over agents) and keeps the
+held position error between position updates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from encircle.perception.camera import CameraIntrinsics, CameraMount
+
+__all__ = [
+    "CameraProfile",
+    "DetectionNoise",
+    "PoseNoise",
+    "LocalizationNoiseProfile",
+    "DEFAULT_PROFILE",
+    "NOISELESS_PROFILE",
+    "BelievedPose",
+    "PoseErrorModel",
+    "apply_pose_noise",
+]
+
+Vec3 = tuple[float, float, float]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CameraProfile(_Model):
+    """The reconnaissance camera."""
+
+    width: int = Field(640, gt=0, description="image width in pixels")
+    height: int = Field(480, gt=0, description="image height in pixels")
+    hfov_deg: float = Field(70.0, gt=0.0, lt=180.0, description="horizontal field of view, degrees")
+    tilt_deg: float = Field(45.0, ge=-90.0, le=90.0, description="optical axis pitched down from body forward")
+    lever_arm_m: Vec3 = Field((0.0, 0.0, 0.0), description="camera centre in body FRD, metres (paper: zero)")
+    dist: tuple[float, ...] = Field((), description="OpenCV distortion coefficients; empty = none")
+
+    def intrinsics(self) -> CameraIntrinsics:
+        base = CameraIntrinsics.from_fov(self.width, self.height, self.hfov_deg)
+        return CameraIntrinsics(base.fx, base.fy, base.cx, base.cy, base.width, base.height, tuple(self.dist))
+
+    def mount(self) -> CameraMount:
+        return CameraMount(tilt_deg=self.tilt_deg, lever_arm_m=tuple(self.lever_arm_m))
+
+
+class DetectionNoise(_Model):
+    """Errors of the (camera-model) detector, per frame."""
+
+    pixel_sigma_px: float = Field(2.0, ge=0.0, description="std. dev. of the box-centre pixel, per axis (px)")
+    miss_probability: float = Field(0.05, ge=0.0, le=1.0, description="probability a visible target is missed")
+    false_alarm_rate: float = Field(
+        0.0, ge=0.0, description="mean number of false detections per frame (Poisson), uniform over the image"
+    )
+    rate_hz: float = Field(20.0, gt=0.0, description="detection (frame) rate")
+    min_box_px: float = Field(
+        2.0, ge=0.0, description="a target whose projected box is smaller than this (either side) is not detected"
+    )
+    false_alarm_box_px: tuple[float, float] = Field(
+        (10.0, 60.0), description="side length range (uniform) of false-alarm boxes, pixels"
+    )
+
+
+class PoseNoise(_Model):
+    """Errors in the pose the localizer believes (the telemetry paired with an image)."""
+
+    attitude_sigma_deg: Vec3 = Field(
+        (0.3, 0.3, 0.3), description="white attitude noise std. dev. per axis (roll, pitch, yaw), per frame"
+    )
+    attitude_bias_deg: Vec3 = Field((0.0, 0.0, 0.0), description="constant attitude bias (roll, pitch, yaw)")
+    position_sigma_h_m: float = Field(0.02, ge=0.0, description="horizontal position noise std. dev. per axis")
+    position_sigma_v_m: float = Field(0.03, ge=0.0, description="vertical position noise std. dev.")
+    position_update_hz: float | None = Field(
+        None,
+        gt=0.0,
+        description="position error is resampled at this rate and held in between (sample-and-hold); "
+        "None = resampled every frame",
+    )
+    height_sigma_m: float = Field(0.05, ge=0.0, description="height-above-ground error std. dev. (Eq. 40 depth)")
+    height_bias_m: float = Field(0.0, description="constant height-above-ground bias")
+    latency_s: float = Field(
+        0.0,
+        description="telemetry paired with an image taken at t is the pose at t + latency_s (positive: the "
+        "image is older than the telemetry, as when detection takes time)",
+    )
+
+
+class LocalizationNoiseProfile(_Model):
+    """A complete error profile for reconnaissance: camera, detector errors, pose errors."""
+
+    camera: CameraProfile = Field(default_factory=CameraProfile)
+    detection: DetectionNoise = Field(default_factory=DetectionNoise)
+    pose: PoseNoise = Field(default_factory=PoseNoise)
+
+    @classmethod
+    def noiseless(cls, camera: CameraProfile | None = None) -> "LocalizationNoiseProfile":
+        """Every error source off (for tests and ideal-localization runs)."""
+        return cls(
+            camera=camera or CameraProfile(),
+            detection=DetectionNoise(pixel_sigma_px=0.0, miss_probability=0.0, false_alarm_rate=0.0),
+            pose=PoseNoise(
+                attitude_sigma_deg=(0.0, 0.0, 0.0),
+                position_sigma_h_m=0.0,
+                position_sigma_v_m=0.0,
+                height_sigma_m=0.0,
+            ),
+        )
+
+
+DEFAULT_PROFILE = LocalizationNoiseProfile()
+NOISELESS_PROFILE = LocalizationNoiseProfile.noiseless()
+
+
+@dataclass(frozen=True)
+class BelievedPose:
+    """The pose the localizer uses: NED position ``(..., 3)``, Euler ``(..., 3)``, height above ground ``(...)``."""
+
+    pos_ned: np.ndarray
+    euler: np.ndarray
+    height_agl_m: np.ndarray
+
+
+def apply_pose_noise(
+    pos_ned: np.ndarray,
+    euler: np.ndarray,
+    noise: PoseNoise,
+    rng: np.random.Generator,
+    ground_z_ned: float = 0.0,
+    position_error: np.ndarray | None = None,
+) -> BelievedPose:
+    """Pure: true pose ``(..., 3)`` → believed pose, with fresh attitude and height noise.
+
+    ``position_error`` (same shape as ``pos_ned``) is used if given (the held error of sample-and-hold);
+    otherwise a fresh one is drawn. Latency is not applied here (see :class:`PoseErrorModel`).
+    """
+    pos = np.asarray(pos_ned, dtype=float)
+    eul = np.asarray(euler, dtype=float)
+    if position_error is None:
+        position_error = _draw_position_error(pos.shape, noise, rng)
+    sig = np.deg2rad(np.asarray(noise.attitude_sigma_deg, dtype=float))
+    bias = np.deg2rad(np.asarray(noise.attitude_bias_deg, dtype=float))
+    eul_b = eul + bias + rng.standard_normal(eul.shape) * sig
+    eul_b[..., 2] = (eul_b[..., 2] + np.pi) % (2.0 * np.pi) - np.pi
+    h_true = ground_z_ned - pos[..., 2]
+    h_b = h_true + noise.height_bias_m + noise.height_sigma_m * rng.standard_normal(h_true.shape)
+    return BelievedPose(pos_ned=pos + position_error, euler=eul_b, height_agl_m=np.asarray(h_b, dtype=float))
+
+
+def _draw_position_error(shape: tuple[int, ...], noise: PoseNoise, rng: np.random.Generator) -> np.ndarray:
+    sig = np.array([noise.position_sigma_h_m, noise.position_sigma_h_m, noise.position_sigma_v_m])
+    return rng.standard_normal(shape) * sig
+
+
+class PoseErrorModel:
+    """Stateful application of :class:`PoseNoise` for ``n_agents`` quadrotors over time.
+
+    * position error: sample-and-hold at ``position_update_hz`` (resampled each call when ``None``);
+    * attitude and height errors: fresh each call (per frame), plus constant biases;
+    * latency: the believed pose for an image at ``t`` is built from the true pose at ``t + latency_s``,
+      obtained from ``true_pose_at(t) -> (pos (N, 3), euler (N, 3))``.
+    """
+
+    def __init__(self, noise: PoseNoise, n_agents: int, rng: np.random.Generator, ground_z_ned: float = 0.0):
+        self.noise = noise
+        self.n_agents = int(n_agents)
+        self.rng = rng
+        self.ground_z_ned = float(ground_z_ned)
+        self._held = np.zeros((self.n_agents, 3))
+        self._next_update = -np.inf
+
+    def _position_error(self, t: float) -> np.ndarray:
+        hz = self.noise.position_update_hz
+        if hz is None:
+            return _draw_position_error((self.n_agents, 3), self.noise, self.rng)
+        if t >= self._next_update:
+            self._held = _draw_position_error((self.n_agents, 3), self.noise, self.rng)
+            period = 1.0 / hz
+            self._next_update = (np.floor(t / period) + 1.0) * period
+        return self._held
+
+    def believe(
+        self,
+        t_image: float,
+        pos_ned: np.ndarray | None = None,
+        euler: np.ndarray | None = None,
+        true_pose_at: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> BelievedPose:
+        """Believed poses ``(N, 3)`` for an image taken at ``t_image``.
+
+        Pass either the true pose at the telemetry time directly (``pos_ned``, ``euler``; latency is then
+        the caller's business) or ``true_pose_at`` to apply ``latency_s`` here.
+        """
+        if true_pose_at is not None:
+            pos_ned, euler = true_pose_at(t_image + self.noise.latency_s)
+        if pos_ned is None or euler is None:
+            raise ValueError("give pos_ned and euler, or true_pose_at")
+        pos = np.asarray(pos_ned, dtype=float).reshape(self.n_agents, 3)
+        eul = np.asarray(euler, dtype=float).reshape(self.n_agents, 3)
+        err = self._position_error(t_image)
+        return apply_pose_noise(pos, eul, self.noise, self.rng, self.ground_z_ned, position_error=err)

@@ -1,0 +1,388 @@
+"""Target-state estimation: a Kalman filter per target and a tracker over several targets (DESIGN §3.7).
+
+Localization (Eqs. 37–41) gives target *positions*; the formation controller needs the target state
+``χ = [p_n, p_e, v_n, v_e]`` (paper Section 3, ``χ(t) ∈ R⁴``). The paper does not say how the velocity is
+obtained; here it is estimated by a linear Kalman filter on the horizontal plane, fed by every
+reconnaissance quadrotor that sees the target, each with its own measurement covariance.
+
+Motion models (continuous white-noise models, discretized exactly):
+
+* ``"cv"`` — constant velocity, state ``[n, e, v_n, v_e]``, white acceleration of spectral density
+  ``accel_psd`` (m²/s³): per axis ``Q = q [[dt³/3, dt²/2], [dt²/2, dt]]``;
+* ``"ca"`` — constant acceleration, state ``[n, e, v_n, v_e, a_n, a_e]``, white jerk of spectral density
+  ``jerk_psd`` (m²/s⁵): per axis ``Q = q [[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]]``.
+
+Policies (documented choices; the paper is silent on all of them):
+
+* **Time**: each measurement carries its image time; the filter is predicted to that time, then updated.
+* **Out-of-order measurements**: the tracker holds incoming measurements in a re-ordering buffer of
+  ``reorder_buffer_s`` seconds and processes them in time order once they are older than
+  ``t_now − reorder_buffer_s`` (default 0: processed at once). A measurement older than its track's filter
+  time when it is processed is **dropped** and counted (``stale``) per target and per source.
+* **Gating**: a measurement is accepted when its squared Mahalanobis innovation distance
+  ``d² = νᵀ S⁻¹ ν`` is below the chi-square quantile with 2 degrees of freedom at ``gate_probability``;
+  rejected measurements are counted per target and per source. After ``max_consecutive_rejections``
+  rejections in a row (0 = never) the track is re-initialized at the latest measurement (the target has
+  manoeuvred away from the model; counted as ``reinit``).
+* **Track start**: a track is created (tentative) at the first measurement of a target, at that position
+  with zero velocity (and acceleration) and standard deviations ``init_vel_sigma`` (``init_acc_sigma``);
+  it becomes *confirmed* once it has ``confirm_hits`` accepted measurements within ``confirm_window_s``
+  (default 1 hit: the first hit confirms). Only confirmed tracks are reported by default.
+* **Track loss**: a track with no accepted measurement for more than ``loss_timeout_s`` is dropped at the
+  next :meth:`TargetTracker.step`; a later measurement starts a new track.
+* **Association**: by the measurement's ``target_id`` when given; unlabelled measurements
+  (``target_id=None``) go to the live track with the smallest gated Mahalanobis distance (greedy nearest
+  neighbour), or start a new track with an automatic id (``auto_id_start``, counting up) if none gates and
+  ``spawn_unassociated`` is set.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections import defaultdict, deque
+from dataclasses import dataclass, field
+from typing import Hashable, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.stats import chi2
+
+__all__ = [
+    "TargetFilterConfig",
+    "Measurement",
+    "TargetEstimate",
+    "KalmanTargetFilter",
+    "TargetTracker",
+    "transition_matrix",
+    "process_noise",
+]
+
+
+class TargetFilterConfig(BaseModel):
+    """Settings of the per-target Kalman filter and of the tracker (see module docstring for policies)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Literal["cv", "ca"] = Field("cv", description="motion model: constant velocity or constant acceleration")
+    accel_psd: float = Field(1.0, gt=0.0, description="CV: white-acceleration spectral density, m²/s³")
+    jerk_psd: float = Field(1.0, gt=0.0, description="CA: white-jerk spectral density, m²/s⁵")
+    init_vel_sigma: float = Field(5.0, gt=0.0, description="initial velocity std. dev. at track start, m/s")
+    init_acc_sigma: float = Field(2.0, gt=0.0, description="CA: initial acceleration std. dev., m/s²")
+    gate_probability: float | None = Field(
+        0.9973, gt=0.0, lt=1.0, description="chi-square (2 dof) gate probability; None disables gating"
+    )
+    max_consecutive_rejections: int = Field(
+        10, ge=0, description="re-initialize a track after this many rejections in a row (0 = never)"
+    )
+    confirm_hits: int = Field(1, ge=1, description="accepted measurements needed to confirm a track ...")
+    confirm_window_s: float = Field(1.0, gt=0.0, description="... within this time window, s")
+    loss_timeout_s: float = Field(2.0, gt=0.0, description="drop a track after this long without accepted updates")
+    reorder_buffer_s: float = Field(0.0, ge=0.0, description="hold measurements this long to sort them by time")
+    spawn_unassociated: bool = Field(True, description="unlabelled measurements that gate nowhere start tracks")
+    auto_id_start: int = Field(1_000_000, description="first automatic id for tracks of unlabelled measurements")
+
+    @property
+    def gate_threshold(self) -> float:
+        """Squared-Mahalanobis gate: ``chi2.ppf(gate_probability, 2)`` (``inf`` when gating is off)."""
+        return float("inf") if self.gate_probability is None else float(chi2.ppf(self.gate_probability, 2))
+
+    @property
+    def state_dim(self) -> int:
+        return 4 if self.model == "cv" else 6
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """A localized target position (horizontal NED, m) from one reconnaissance quadrotor.
+
+    ``cov`` is the 2×2 measurement covariance (m²) of ``(n, e)``; ``target_id`` ``None`` = unlabelled.
+    """
+
+    t: float
+    position: np.ndarray
+    cov: np.ndarray
+    source_id: Hashable = 0
+    target_id: Hashable | None = None
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """Filtered target state ``χ`` at time ``t``: position ``(2,)``, velocity ``(2,)``, acceleration
+    ``(2,)`` (CA only, else ``None``), and the full state covariance."""
+
+    target_id: Hashable
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray | None
+    covariance: np.ndarray
+    confirmed: bool
+    n_updates: int
+    last_update_t: float
+
+    @property
+    def chi(self) -> np.ndarray:
+        """The paper's ``χ = [p_n, p_e, v_n, v_e]``."""
+        return np.concatenate([self.position, self.velocity])
+
+    @property
+    def position_sigma(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.covariance)[:2])
+
+
+def _axis_blocks(model: str, dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    if model == "cv":
+        F1 = np.array([[1.0, dt], [0.0, 1.0]])
+        Q1 = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    else:
+        F1 = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        Q1 = q * np.array(
+            [
+                [dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                [dt**3 / 6, dt**2 / 2, dt],
+            ]
+        )
+    return F1, Q1
+
+
+def _interleave(block: np.ndarray) -> np.ndarray:
+    """Per-axis block (k×k, derivative order) → full state ordered [n, e, ṅ, ė, (n̈, ë)]."""
+    k = block.shape[0]
+    out = np.zeros((2 * k, 2 * k))
+    for ax in range(2):
+        idx = np.arange(k) * 2 + ax
+        out[np.ix_(idx, idx)] = block
+    return out
+
+
+def transition_matrix(model: str, dt: float) -> np.ndarray:
+    """State transition ``F(dt)`` for ``"cv"`` (4×4) or ``"ca"`` (6×6)."""
+    return _interleave(_axis_blocks(model, dt, 1.0)[0])
+
+
+def process_noise(model: str, dt: float, q: float) -> np.ndarray:
+    """Discrete process noise ``Q(dt)`` of the continuous white-noise model (see module docstring)."""
+    return _interleave(_axis_blocks(model, dt, q)[1])
+
+
+class KalmanTargetFilter:
+    """Linear Kalman filter for one target; ``t`` is the time of the current state."""
+
+    def __init__(self, config: TargetFilterConfig, t: float, position: np.ndarray, cov: np.ndarray):
+        self.config = config
+        n = config.state_dim
+        self.H = np.zeros((2, n))
+        self.H[0, 0] = self.H[1, 1] = 1.0
+        self.initialize(t, position, cov)
+
+    def initialize(self, t: float, position: np.ndarray, cov: np.ndarray) -> None:
+        n = self.config.state_dim
+        self.t = float(t)
+        self.x = np.zeros(n)
+        self.x[:2] = np.asarray(position, float)[:2]
+        self.P = np.zeros((n, n))
+        self.P[:2, :2] = np.asarray(cov, float)
+        self.P[2, 2] = self.P[3, 3] = self.config.init_vel_sigma**2
+        if n == 6:
+            self.P[4, 4] = self.P[5, 5] = self.config.init_acc_sigma**2
+
+    @property
+    def q(self) -> float:
+        return self.config.accel_psd if self.config.model == "cv" else self.config.jerk_psd
+
+    def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance predicted to ``t >= self.t`` (pure; the filter is not changed)."""
+        dt = float(t) - self.t
+        if dt < 0.0:
+            raise ValueError(f"cannot predict backwards: filter time {self.t}, requested {t}")
+        if dt == 0.0:
+            return self.x.copy(), self.P.copy()
+        F = transition_matrix(self.config.model, dt)
+        Q = process_noise(self.config.model, dt, self.q)
+        return F @ self.x, F @ self.P @ F.T + Q
+
+    def predict(self, t: float) -> None:
+        """Propagate the state to ``t`` (prediction between detections)."""
+        self.x, self.P = self.predicted(t)
+        self.t = max(self.t, float(t))
+
+    def innovation(self, t: float, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Innovation ``ν``, its covariance ``S`` and ``d² = νᵀS⁻¹ν`` for a measurement at ``t``."""
+        x, P = self.predicted(t)
+        nu = np.asarray(z, float)[:2] - self.H @ x
+        S = self.H @ P @ self.H.T + np.asarray(R, float)
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        return nu, S, d2
+
+    def update(self, t: float, z: np.ndarray, R: np.ndarray, gate: float = float("inf")) -> tuple[bool, float]:
+        """Predict to ``t``, then update with ``z`` if ``d² <= gate``. Returns ``(accepted, d²)``.
+
+        A rejected measurement leaves the state at the prediction (time advanced to ``t``).
+        Joseph-form covariance update.
+        """
+        self.predict(t)
+        R = np.asarray(R, float)
+        nu = np.asarray(z, float)[:2] - self.H @ self.x
+        S = self.H @ self.P @ self.H.T + R
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        if not d2 <= gate:
+            return False, d2
+        K = np.linalg.solve(S, self.H @ self.P).T  # P Hᵀ S⁻¹ (S symmetric)
+        self.x = self.x + K @ nu
+        IKH = np.eye(self.x.size) - K @ self.H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        self.P = 0.5 * (self.P + self.P.T)
+        return True, d2
+
+
+@dataclass
+class _Track:
+    target_id: Hashable
+    kf: KalmanTargetFilter
+    created_t: float
+    last_update_t: float
+    hit_times: deque = field(default_factory=deque)
+    confirmed: bool = False
+    n_updates: int = 0
+    consecutive_rejections: int = 0
+    rejected: int = 0
+    rejected_by_source: dict = field(default_factory=lambda: defaultdict(int))
+    stale: int = 0
+    reinit: int = 0
+
+
+class TargetTracker:
+    """Several targets, one :class:`KalmanTargetFilter` each, fed by measurements from many sources.
+
+    Typical loop (20 Hz)::
+
+        for m in measurements_received: tracker.add(m)
+        tracker.step(t_now)                  # process buffered measurements, drop lost tracks
+        chi = tracker.estimates(t_now)       # {target_id: TargetEstimate predicted to t_now}
+    """
+
+    def __init__(self, config: TargetFilterConfig | None = None):
+        self.config = config or TargetFilterConfig()
+        self.tracks: dict[Hashable, _Track] = {}
+        self._buffer: list = []
+        self._seq = itertools.count()
+        self._auto_ids = itertools.count(self.config.auto_id_start)
+        self.rejected_by_target: dict[Hashable, int] = defaultdict(int)
+        self.rejected_by_source: dict[Hashable, int] = defaultdict(int)
+        self.stale_by_target: dict[Hashable, int] = defaultdict(int)
+        self.stale_by_source: dict[Hashable, int] = defaultdict(int)
+        self.accepted_by_source: dict[Hashable, int] = defaultdict(int)
+        self.lost: list[tuple[Hashable, float]] = []  # (target_id, time dropped)
+        self.reinit_by_target: dict[Hashable, int] = defaultdict(int)
+
+    # ------------------------------------------------------------------ ingestion
+    def add(self, m: Measurement) -> None:
+        """Queue a measurement (processed in time order by :meth:`step`)."""
+        heapq.heappush(self._buffer, (float(m.t), next(self._seq), m))
+
+    def update(self, m: Measurement) -> None:
+        """Queue ``m`` and process everything up to ``m.t`` (convenience when ``reorder_buffer_s = 0``)."""
+        self.add(m)
+        self.step(m.t, drop_lost=False)
+
+    def step(self, t_now: float, drop_lost: bool = True) -> None:
+        """Process buffered measurements older than ``t_now − reorder_buffer_s``; then drop lost tracks."""
+        release = float(t_now) - self.config.reorder_buffer_s
+        while self._buffer and self._buffer[0][0] <= release:
+            _, _, m = heapq.heappop(self._buffer)
+            self._process(m)
+        if drop_lost:
+            for tid in [k for k, tr in self.tracks.items() if t_now - tr.last_update_t > self.config.loss_timeout_s]:
+                del self.tracks[tid]
+                self.lost.append((tid, float(t_now)))
+
+    def _associate(self, m: Measurement) -> Hashable | None:
+        best, best_d2 = None, self.config.gate_threshold
+        for tid, tr in self.tracks.items():
+            if m.t < tr.kf.t:
+                continue
+            _, _, d2 = tr.kf.innovation(m.t, m.position, m.cov)
+            if d2 <= best_d2:
+                best, best_d2 = tid, d2
+        return best
+
+    def _process(self, m: Measurement) -> None:
+        cfg = self.config
+        tid = m.target_id
+        if tid is None:
+            tid = self._associate(m)
+            if tid is None:
+                if not cfg.spawn_unassociated:
+                    return
+                tid = next(self._auto_ids)
+        tr = self.tracks.get(tid)
+        if tr is None:
+            kf = KalmanTargetFilter(cfg, m.t, m.position, m.cov)
+            tr = _Track(tid, kf, created_t=float(m.t), last_update_t=float(m.t))
+            self.tracks[tid] = tr
+            self._hit(tr, m)
+            return
+        if m.t < tr.kf.t:
+            tr.stale += 1
+            self.stale_by_target[tid] += 1
+            self.stale_by_source[m.source_id] += 1
+            return
+        accepted, _ = tr.kf.update(m.t, m.position, m.cov, gate=cfg.gate_threshold)
+        if accepted:
+            self._hit(tr, m)
+            return
+        tr.rejected += 1
+        tr.consecutive_rejections += 1
+        tr.rejected_by_source[m.source_id] += 1
+        self.rejected_by_target[tid] += 1
+        self.rejected_by_source[m.source_id] += 1
+        if cfg.max_consecutive_rejections and tr.consecutive_rejections >= cfg.max_consecutive_rejections:
+            tr.kf.initialize(m.t, m.position, m.cov)
+            tr.reinit += 1
+            self.reinit_by_target[tid] += 1
+            self._hit(tr, m)
+
+    def _hit(self, tr: _Track, m: Measurement) -> None:
+        tr.n_updates += 1
+        tr.consecutive_rejections = 0
+        tr.last_update_t = max(tr.last_update_t, float(m.t))
+        self.accepted_by_source[m.source_id] += 1
+        tr.hit_times.append(float(m.t))
+        while tr.hit_times and tr.hit_times[0] < m.t - self.config.confirm_window_s:
+            tr.hit_times.popleft()
+        if len(tr.hit_times) >= self.config.confirm_hits:
+            tr.confirmed = True
+
+    # ------------------------------------------------------------------ output
+    def estimate(self, target_id: Hashable, t: float | None = None) -> TargetEstimate | None:
+        """χ of one track, predicted to ``t`` (default: the filter's own time); ``None`` if no such track."""
+        tr = self.tracks.get(target_id)
+        if tr is None:
+            return None
+        tt = tr.kf.t if t is None else max(float(t), tr.kf.t)
+        x, P = tr.kf.predicted(tt)
+        acc = x[4:6].copy() if x.size == 6 else None
+        return TargetEstimate(target_id, tt, x[:2].copy(), x[2:4].copy(), acc, P, tr.confirmed, tr.n_updates,
+                              tr.last_update_t)
+
+    def estimates(self, t: float | None = None, include_tentative: bool = False) -> dict[Hashable, TargetEstimate]:
+        """χ of every (confirmed) live track, predicted to ``t``."""
+        out = {}
+        for tid, tr in self.tracks.items():
+            if tr.confirmed or include_tentative:
+                out[tid] = self.estimate(tid, t)
+        return out
+
+    def counters(self) -> dict[str, dict]:
+        """Outlier / stale / accepted counts per target and per source, re-initializations, lost tracks."""
+        return {
+            "rejected_by_target": dict(self.rejected_by_target),
+            "rejected_by_source": dict(self.rejected_by_source),
+            "stale_by_target": dict(self.stale_by_target),
+            "stale_by_source": dict(self.stale_by_source),
+            "accepted_by_source": dict(self.accepted_by_source),
+            "reinit_by_target": dict(self.reinit_by_target),
+            "lost": list(self.lost),
+        }

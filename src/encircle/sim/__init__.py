@@ -1,0 +1,1 @@
+"""Simulator: scenario → mission → control loop → logs."""
