@@ -343,17 +343,23 @@ def encode(msg: Message) -> bytes:
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,32}$")
 
 
+_ENUM_TABLES: dict[type, dict[int, IntEnum]] = {}
+
+
 def _enum(cls, value: int, what: str):
-    try:
-        return cls(value)
-    except ValueError:
-        raise DecodeError("malformed", f"unknown {what} {value}") from None
+    table = _ENUM_TABLES.get(cls)
+    if table is None:
+        table = _ENUM_TABLES[cls] = {int(m): m for m in cls}
+    member = table.get(value)
+    if member is None:
+        raise DecodeError("malformed", f"unknown {what} {value}")
+    return member
 
 
 def _finite(values, what: str) -> None:
-    for v in values:
-        if not math.isfinite(v):
-            raise DecodeError("non_finite", f"{what} is {v}")
+    if not all(map(math.isfinite, values)):
+        bad = next(v for v in values if not math.isfinite(v))
+        raise DecodeError("non_finite", f"{what} is {bad}")
 
 
 def _parse_formation(payload: bytes) -> FormationSpec:

@@ -16,19 +16,25 @@ def clip_norm(x: np.ndarray, max_norm: float | np.ndarray) -> tuple[np.ndarray, 
     return out, over
 
 
-def speed_capped_accel(U: np.ndarray, vel: np.ndarray, T: float, v_max: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """Limit U so the horizontal speed after one control period ``T`` stays ≤ ``v_max``.
+def speed_capped_accel(
+    U: np.ndarray, vel: np.ndarray, T: float, v_max: float | None, horizon: float = 0.4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Limit U so the horizontal velocity predicted ``horizon`` seconds ahead stays within ``v_max``.
 
-    The velocity the command would reach, ``v + U T``, is projected onto the speed ball and U is
-    recomputed from it. ``v_max = None`` lifts the cap (tracking phase in the paper). The vertical
-    axis is left to the altitude loop.
+    ``v + U·horizon`` is projected onto the disc of radius ``v_max`` and U recomputed from it. With
+    ``horizon = T`` this is the dead-beat "clip the next velocity" rule, which makes a lagging vehicle
+    (the rigid-body model) oscillate at the control rate; a horizon of 0.4 s (8 periods) gives a
+    smooth speed limit with time constant 0.4 s and also tempers lateral pushes at the cap (they turn
+    into braking + turning). Above the cap the agent slows down with that time constant.
+    ``v_max = None`` lifts the cap (tracking phase in the paper). Vertical axis untouched.
     """
     if v_max is None:
         return U, np.zeros(len(U), dtype=bool)
-    v_next = vel[:, :2] + U[:, :2] * T
-    capped, over = clip_norm(v_next, v_max)
+    h = max(horizon, T)
+    v_pred = vel[:, :2] + U[:, :2] * h
+    capped, over = clip_norm(v_pred, v_max)
     out = U.copy()
-    out[over, :2] = (capped[over] - vel[over, :2]) / T
+    out[over, :2] = (capped[over] - vel[over, :2]) / h
     return out, over
 
 

@@ -24,6 +24,7 @@ __all__ = [
     "camera_pose_world_batch",
     "project_points",
     "distort_normalized",
+    "undistort_pixels",
 ]
 
 # Camera axes expressed in the body frame at tilt 0: columns are camera x, y, z in body FRD.
@@ -182,13 +183,17 @@ def project_points(
 def undistort_pixels(pixels: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
     """Pixels ``(M, 2)`` → normalized, undistorted image coordinates ``(M, 2)`` (inverse of Eq. 37).
 
-    Uses ``cv2.undistortPoints`` when distortion is present (iterative; OpenCV's default criteria), a
-    closed form otherwise.
+    Uses ``cv2.undistortPoints`` when distortion is present (iterative, up to 100 iterations / 1e-14), a
+    closed form otherwise. Only valid where OpenCV's distortion polynomial is monotonic (inside the lens's
+    real field of view).
     """
     px = np.asarray(pixels, dtype=float).reshape(-1, 2)
     if intr.has_distortion and px.shape[0] > 0:
         out = cv2.undistortPoints(
-            px.reshape(-1, 1, 2), intr.K, intr.dist_array, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+            px.reshape(-1, 1, 2),
+            intr.K,
+            intr.dist_array,
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14),
         )
         return out.reshape(-1, 2)
     xy = np.empty_like(px)

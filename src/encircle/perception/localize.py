@@ -56,6 +56,7 @@ __all__ = [
     "localize_pixels",
     "localize_pixels_nan",
     "localize_pixel",
+    "localization_covariance",
 ]
 
 IOTA_HT_DEFAULT = 0.5  # ι_ht of Eq. 40: the target centre is at half the target's height
@@ -163,7 +164,6 @@ def _plane_and_centre(
         # lever arm's vertical offset (centre − pos) is kept.
         pos_z = np.asarray(pos_ned, dtype=float)[..., 2]
         quad_z = np.asarray(ground_z_ned, dtype=float) - np.asarray(height_agl_m, dtype=float)
-        centre = centre.copy() if centre.ndim else centre
         centre = np.concatenate(
             [centre[..., :2], (centre[..., 2] - pos_z + quad_z)[..., None]], axis=-1
         )
@@ -270,3 +270,73 @@ def localize_pixel(
     return localize_pixels(
         np.array([u, v], dtype=float), pos_ned, euler, intr, mount, target_height_m, iota_ht, ground_z_ned, height_agl_m
     )
+
+
+def localization_covariance(
+    pixels: np.ndarray,
+    pos_ned: np.ndarray,
+    euler: np.ndarray,
+    intr: CameraIntrinsics,
+    mount: CameraMount,
+    sigma_px: float = 2.0,
+    sigma_att_rad: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 0.0),
+    sigma_pos_h_m: float = 0.0,
+    sigma_height_m: float = 0.0,
+    target_height_m: float = 0.0,
+    iota_ht: float = IOTA_HT_DEFAULT,
+    ground_z_ned: float = 0.0,
+    height_agl_m: float | None = None,
+) -> np.ndarray:
+    """First-order horizontal covariance ``(M, 2, 2)`` of Eqs. 37–41 localizations of ``pixels (M, 2)``.
+
+    Propagates independent errors — pixel noise (σ per axis), attitude noise (σ roll, pitch, yaw), horizontal
+    position noise and height-above-ground error (the depth source of Eq. 40) — through the localizer with a
+    central-difference Jacobian: ``Σ = J diag(σ²) Jᵀ``. One pose (``pos_ned (3,)``, ``euler (3,)``).
+    Intended as the measurement covariance of :mod:`encircle.perception.target_filter`; rows whose pixel
+    cannot be localized are NaN.
+    """
+    px = np.atleast_2d(np.asarray(pixels, dtype=float))
+    pos = np.asarray(pos_ned, dtype=float)
+    eul = np.asarray(euler, dtype=float)
+    h0 = float(ground_z_ned - pos[2]) if height_agl_m is None else float(height_agl_m)
+    kw = dict(target_height_m=target_height_m, iota_ht=iota_ht, ground_z_ned=ground_z_ned, check_in_image=False)
+    sig_att = np.broadcast_to(np.asarray(sigma_att_rad, dtype=float), (3,))
+    cols = []
+    sigmas = []
+
+    def diff(f, step):
+        a, _ = f(+step)
+        b, _ = f(-step)
+        return (a[:, :2] - b[:, :2]) / (2.0 * step)
+
+    for ax in range(2):
+        if sigma_px > 0:
+            def f(s, ax=ax):
+                q = px.copy()
+                q[:, ax] += s
+                return localize_pixels_nan(q, pos, eul, intr, mount, height_agl_m=h0, **kw)
+            cols.append(diff(f, 0.5))
+            sigmas.append(sigma_px)
+    for ax in range(3):
+        if sig_att[ax] > 0:
+            def f(s, ax=ax):
+                e = eul.copy()
+                e[ax] += s
+                return localize_pixels_nan(px, pos, e, intr, mount, height_agl_m=h0, **kw)
+            cols.append(diff(f, 1e-5))
+            sigmas.append(sig_att[ax])
+    if sigma_height_m > 0:
+        def f(s):
+            return localize_pixels_nan(px, pos, eul, intr, mount, height_agl_m=h0 + s, **kw)
+        cols.append(diff(f, 1e-4))
+        sigmas.append(sigma_height_m)
+    M = px.shape[0]
+    cov = np.zeros((M, 2, 2))
+    if cols:
+        J = np.stack(cols, axis=-1)  # (M, 2, k)
+        s2 = np.asarray(sigmas) ** 2
+        cov = np.einsum("mik,k,mjk->mij", J, s2, J)
+    cov += sigma_pos_h_m**2 * np.eye(2)
+    ok, _ = localize_pixels_nan(px, pos, eul, intr, mount, height_agl_m=h0, **kw)
+    cov[~np.isfinite(ok).all(-1)] = np.nan
+    return cov

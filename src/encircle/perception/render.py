@@ -1055,12 +1055,13 @@ def random_layout(
             L, Wd = rng.uniform(2.5, 7.0), rng.uniform(2.0, 5.0)
             if on_road(c, margin=max(L, Wd) / 2 + 0.5):
                 continue
+            sh_h = float(rng.uniform(2.0, min(3.6, pose.altitude - 1.0)))
             ang = float(rng.uniform(0, np.pi))
             q = _rect_corners_2d(c, ang, L, Wd)
             if not free(q):
                 continue
             footprints.append(q)
-            lay.sheds.append(Shed(c, ang, float(L), float(Wd), float(rng.uniform(2.0, 3.6)),
+            lay.sheds.append(Shed(c, ang, float(L), float(Wd), sh_h,
                                   _SHED_COLOURS[int(rng.integers(len(_SHED_COLOURS)))],
                                   _ROOF_COLOURS[int(rng.integers(len(_ROOF_COLOURS)))]))
             break
@@ -1070,6 +1071,8 @@ def random_layout(
             bush = rng.random() < 0.35
             R = rng.uniform(0.5, 1.2) if bush else rng.uniform(1.2, 3.2)
             hc = R * rng.uniform(0.8, 1.0) if bush else R + rng.uniform(1.0, 4.0)
+            if hc + R > pose.altitude - 1.0:  # the camera flies above every object
+                continue
             if on_road(c, margin=R + 0.3):
                 continue
             q = _rect_corners_2d(c, 0.0, 2 * R * 0.6, 2 * R * 0.6)

@@ -1,9 +1,10 @@
 """Target-state estimation: a Kalman filter per target and a tracker over several targets (DESIGN §3.7).
 
-Localization (Eqs. 37–41) gives target *positions*; the formation controller needs the target state
-``χ = [p_n, p_e, v_n, v_e]`` (paper Section 3, ``χ(t) ∈ R⁴``). The paper does not say how the velocity is
+Localization (Eqs. 37–41) gives target *positions*; the formation controller needs the target
+state ``χ = [p_n, p_e, v_n, v_e]`` (paper Section 3, ``χ(t) ∈ R⁴``). The paper does not say how the velocity is
 obtained; here it is estimated by a linear Kalman filter on the horizontal plane, fed by every
-reconnaissance quadrotor that sees the target, each with its own measurement covariance.
+reconnaissance quadrotor that sees the target, each with its own measurement covariance
+(:func:`encircle.perception.localize.localization_covariance` gives one from the error model).
 
 Motion models (continuous white-noise models, discretized exactly):
 

@@ -24,12 +24,13 @@ Default values and why
     a gain difference. The attractive loop ``s² + 1.77 s + 1.42`` has damping ratio 0.74.
 ``d0 = 2.2 m``
     The paper's sensing range Rc: APF sees exactly the neighbours the Hooke term sees.
-``k_rep = 40 m³/s²``
-    Large enough that a head-on pair whose slots lie ~5 m beyond each other stops short of
-    Rs = 1.3 m (at ``d = Rs`` the repulsion is ``0.186·k_rep ≈ 7.4 m/s²``, above the attraction
-    ``k_att·5 m ≈ 7.1 m/s²``), and small enough that it is negligible (< 0.5 m/s²) beyond 2 m.
-    The APF has no safety guarantee: with a larger slot error or at speed, the attraction can push
-    agents inside Rs, which is what the paper's Table 4 reports (min distance 1.03 m).
+``k_rep = 60 m³/s²``
+    At ``d = Rs = 1.3 m`` the repulsion is ``0.186·k_rep ≈ 11 m/s²`` (above a ~6 m/s² vehicle
+    limit, so it dominates any attraction there), at 2 m only 0.7 m/s², and 0 beyond ``d0`` — the
+    formation's slots (≥ 3.5 m apart for 5 agents on r = 3 m) are not disturbed. The APF has no
+    safety guarantee: in a head-on crossing at 1.2 m/s each (a_max = 6 m/s², slots swapped 10 m
+    apart) the minimum distance is ≈ 1.08 m (k_rep = 40: 0.96 m, 120: 1.27 m), in line with the
+    paper's Table 4 (APF min distance 1.03 m).
 ``min_dist = 0.05 m``
     Lower bound on d in the repulsion so the command stays finite for coincident agents.
 """

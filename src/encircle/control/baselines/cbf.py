@@ -127,11 +127,11 @@ def cbf_constraints(
 def _solve_osqp(P, q, A, l, u):
     import osqp
 
+    new_api = int(str(osqp.__version__).split(".")[0]) >= 1  # osqp 1.x renamed polish → polishing
+    polish = {"polishing": True} if new_api else {"polish": True}
     prob = osqp.OSQP()
-    prob.setup(
-        P, q, A, l, u, verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000
-    )
-    res = prob.solve()
+    prob.setup(P, q, A, l, u, verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, **polish)
+    res = prob.solve(raise_error=False) if new_api else prob.solve()
     status = str(res.info.status)
     ok = int(res.info.status_val) in (1, 2)  # OSQP_SOLVED, OSQP_SOLVED_INACCURATE
     return (np.asarray(res.x) if ok else None), status

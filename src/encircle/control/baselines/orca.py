@@ -39,10 +39,9 @@ Default values and why
 ``radius = 0.65 m``
     Half the paper's safety distance Rs = 1.3 m, so the combined radius ``r_A + r_B`` is Rs.
 ``time_horizon = 2.0 s``
-    RVO2's examples use 2–10 s for pedestrians; with Rc = 2.2 m sensing only ~0.9 m beyond Rs,
-    a longer horizon only matters for neighbours the agent cannot see. 2 s covers the closing
-    time of a pair at 1.2 m/s each entering the sensing range (0.9 m / 2.4 m/s ≈ 0.4 s) with margin
-    and keeps the formation slots (≥ 3.5 m apart) unconstrained.
+    RVO2's examples use 2–10 s for pedestrians. With Rc = 2.2 m sensing only 0.9 m beyond Rs, a
+    neighbour is first seen ≈ 0.4 s before contact for a pair closing at 2.4 m/s, so a longer τ
+    changes little for neighbours the agent can see (it is a setting; sweep it if needed).
 ``dt = 0.05 s`` (the 20 Hz control period), ``v_max = 3.0 m/s`` (the upper speed of the paper's
 setting; use 1.2 m/s in the collision-avoidance phase), ``neighbor_dist = 2.2 m`` (= Rc, the
 same sensing range as the Hooke term), ``max_neighbors = 10`` (RVO2's default).

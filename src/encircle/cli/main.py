@@ -1,0 +1,213 @@
+"""The ``encircle`` command. It only parses arguments and calls the library."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+import yaml
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from encircle.config.scenario import ScenarioError, list_builtin_scenarios, load_scenario
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Quadrotor swarms that encircle and track ground targets.")
+console = Console(stderr=True)
+out = Console()
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    console.print(f"[bold red]error:[/] {msg}", highlight=False)
+    raise typer.Exit(code)
+
+
+def parse_sets(sets: list[str]) -> dict:
+    """``--set a.b=value`` pairs; values are parsed as YAML (numbers, lists, null...)."""
+    outd = {}
+    for s in sets or []:
+        if "=" not in s:
+            _fail(f"--set {s!r}: expected PATH=VALUE")
+        k, v = s.split("=", 1)
+        outd[k.strip()] = yaml.safe_load(v)
+    return outd
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+        console=console, transient=False, disable=not console.is_terminal and False,
+    )
+
+
+def run_scenario(scenario: str, out_dir: Path, sets: list[str] | None = None, seed: int | None = None, plots: bool | None = None,
+                 animation: bool | None = None, quiet: bool = False) -> dict:
+    from encircle.experiments.metrics import compute_metrics
+    from encircle.sim.output import write_run
+    from encircle.sim.runner import simulate
+
+    overrides = parse_sets(sets or [])
+    if seed is not None:
+        overrides["seed"] = seed
+    try:
+        scn = load_scenario(scenario, overrides)
+    except ScenarioError as exc:
+        _fail(str(exc))
+    K = int(round(scn.duration_s / scn.control.period_s))
+    with _progress() as prog:
+        task = prog.add_task(f"simulating {scn.name}", total=K)
+        res = simulate(scn, progress=lambda k, n: prog.update(task, completed=k))
+        metrics = compute_metrics(res)
+        do_anim = scn.log.animation if animation is None else animation
+        do_plots = scn.log.plots if plots is None else plots
+        anim_task = prog.add_task("writing outputs", total=None)
+        write_run(res, metrics, out_dir, plots=do_plots, animation=do_anim,
+                  progress=lambda k, n: prog.update(anim_task, completed=k, total=n))
+    if not quiet:
+        print_metrics(metrics, out_dir)
+    return metrics
+
+
+def print_metrics(m: dict, out_dir: Path | None = None) -> None:
+    def f(x, fmt="{:.3f}"):
+        return "—" if x is None else fmt.format(x)
+
+    t = Table(title=f"{m['scenario']} (seed {m['seed']}, {m['vehicle_model']})")
+    for c in ["group", "target", "agents", "encirclement (s)", "max err (m)", "mean err (m)", "min dist (m)"]:
+        t.add_column(c)
+    for g in m["groups"]:
+        t.add_row(g["group"], g["target"], ",".join(g["agents"]), f(g["encirclement_time_s"], "{:.2f}"),
+                  f(g["max_tracking_error_m"], "{:.4f}"), f(g["mean_tracking_error_m"], "{:.4f}"), f(g["min_distance_m"]))
+    t.add_row("all", "", str(m["n_agents"]), f(m["encirclement_time_s"], "{:.2f}"), f(m["max_tracking_error_m"], "{:.4f}"),
+              f(m["mean_tracking_error_m"], "{:.4f}"), f(m["min_distance_m"], "{:.4f}"), style="bold")
+    out.print(t)
+    out.print(
+        f"collisions (< Rs): {m['collisions']}   contacts: {m['contacts']}   final max speed: {m['final_max_speed_mps']:.3f} m/s   "
+        f"control law: median {m['control_time_ms']['median']:.3f} ms, p99 {m['control_time_ms']['p99']:.3f} ms   "
+        f"largest 250 Hz attitude step: roll {m['max_attitude_step_deg']['roll']:.2f}°, pitch {m['max_attitude_step_deg']['pitch']:.2f}°"
+    )
+    if out_dir is not None:
+        out.print(f"results in [bold]{out_dir}[/] (metrics.json, timeseries.csv, *.png, animation.gif)")
+
+
+@app.command()
+def run(
+    scenario: str = typer.Argument(..., help="scenario YAML file or built-in name"),
+    out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/NAME)"),
+    set_: list[str] = typer.Option([], "--set", help="override a field, e.g. --set avoidance.form=continuous"),
+    seed: Optional[int] = typer.Option(None, help="override the scenario's seed"),
+    no_animation: bool = typer.Option(False, "--no-animation", help="skip the GIF"),
+    no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG figures"),
+):
+    """Simulate a scenario and write metrics.json, time series, figures and an animation."""
+    name = Path(scenario).stem
+    out_dir = out_dir or Path("results") / name
+    run_scenario(scenario, out_dir, set_, seed, plots=False if no_plots else None, animation=False if no_animation else None)
+
+
+@app.command()
+def demo(out_dir: Path = typer.Option(Path("results/demo"), "--out", "-o", help="output root")):
+    """Run the paper's scenarios end to end on the defaults and say where the results are."""
+    names = [n for n in ["paper-formation-change", "paper-encircle-5v1", "paper-localize-track"] if n in list_builtin_scenarios()]
+    summary = {}
+    for n in names:
+        console.rule(n)
+        summary[n] = run_scenario(n, out_dir / n)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    out.print(f"\n[bold green]demo done[/]: {', '.join(names)} → {out_dir.resolve()}")
+
+
+@app.command()
+def validate(scenario: list[str] = typer.Argument(..., help="scenario files or names")):
+    """Validate scenario files (exit 2 with file, field and reason on the first invalid one)."""
+    for s in scenario:
+        try:
+            scn = load_scenario(s)
+        except ScenarioError as exc:
+            _fail(str(exc))
+        out.print(f"[green]ok[/] {s}: {scn.name}, {len(scn.agents)} agents, {len(scn.groups)} groups, {scn.duration_s} s")
+
+
+@app.command("list")
+def list_cmd():
+    """List the built-in scenarios."""
+    for n in list_builtin_scenarios():
+        out.print(n)
+
+
+@app.command()
+def gains(
+    eta: float = typer.Option(1.0, help="decay rate η: every closed-loop mode ≤ −η/2"),
+    n: int = typer.Option(5, "--agents", "-n", help="number of agents (named topologies)"),
+    topology: str = typer.Option("ring", help="complete | ring | directed_ring | chain | star | none"),
+    edges: Optional[str] = typer.Option(None, help="explicit edges 'recv:send:w,...' (0-based), overrides --topology"),
+    pin: str = typer.Option("all", help="'all' or comma-separated 0-based indices (or i:w) of agents that receive the target"),
+    tau: Optional[float] = typer.Option(None, help="τ > 1/(2φ); default 1.2/(2φ)"),
+    scenario: Optional[str] = typer.Option(None, help="design for every group of this scenario instead"),
+    json_out: bool = typer.Option(False, "--json", help="print JSON"),
+):
+    """Design μ = [k_p, k_v] from the corrected Theorem-2 LMI (via Riccati) and verify the eigenvalues."""
+    from encircle.config.scenario import group_graph
+    from encircle.control.gains import GainDesignError, design_gains
+    from encircle.control.graph import TopologyError, check_spanning_tree, pinned_laplacian, topology_adjacency
+
+    cases = []
+    try:
+        if scenario:
+            try:
+                scn = load_scenario(scenario)
+            except ScenarioError as exc:
+                _fail(str(exc))
+            for g in scn.groups:
+                W, gv = group_graph(g)
+                cases.append((g.id, W, gv, g.agents))
+        else:
+            if edges:
+                trip = []
+                for e in edges.split(","):
+                    r, s, *w = e.split(":")
+                    trip.append((int(r), int(s), float(w[0]) if w else 1.0))
+                n = max(n, max(max(r, s) for r, s, _ in trip) + 1)
+                W = topology_adjacency("edges", n, trip)
+            else:
+                W = topology_adjacency(topology, n)
+            gv = np.zeros(n)
+            if pin == "all":
+                gv[:] = 1.0
+            elif pin.strip():
+                for p in pin.split(","):
+                    i, *w = p.split(":")
+                    if not 0 <= int(i) < n:
+                        _fail(f"--pin: index {i} out of range 0..{n - 1}")
+                    gv[int(i)] = float(w[0]) if w else 1.0
+            cases.append((topology if not edges else "edges", W, gv, [str(i) for i in range(n)]))
+        results = []
+        for name, W, gv, names in cases:
+            check_spanning_tree(W, gv, names)
+            d = design_gains(pinned_laplacian(W, gv), eta, tau)
+            results.append((name, d))
+    except (TopologyError, GainDesignError, ValueError) as exc:
+        _fail(f"infeasible: {exc}")
+    if json_out:
+        out.print_json(json.dumps([
+            {"name": nme, "kp": d.kp, "kv": d.kv, "tau": d.tau, "phi": d.phi, "eta": d.eta, "slowest_mode": d.slowest,
+             "eigenvalues": [[float(z.real), float(z.imag)] for z in d.eigenvalues]} for nme, d in results
+        ]))
+        return
+    for nme, d in results:
+        out.print(f"[bold]{nme}[/]: μ = \\[k_p, k_v] = \\[{d.kp:.4f}, {d.kv:.4f}]   τ = {d.tau:.4f}   φ = {d.phi:.4f}   η = {d.eta}")
+        ev = sorted(d.eigenvalues, key=lambda z: -z.real)
+        out.print("  closed-loop eigenvalues: " + ", ".join(f"{z.real:.3f}{z.imag:+.3f}j" for z in ev))
+        out.print(f"  slowest mode {d.slowest:.4f} ≤ −η/2 = {-d.eta / 2:.4f}: verified")
+
+
+def main():  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

@@ -1,0 +1,87 @@
+"""Writing a run to disk: ``metrics.json``, time series CSVs (units in the column names), figures.
+
+Everything is written into a temporary folder beside ``out_dir`` and moved into place at the end, so
+a failed run leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from encircle.sim.runner import SimResult
+
+
+def write_timeseries(res: SimResult, folder: Path) -> list[Path]:
+    log, m = res.log, res.mission
+    K, N = log.pos.shape[:2]
+    group_name = np.array([m.groups[g].id if g >= 0 else "" for g in m.group_of])
+    p1 = folder / "timeseries.csv"
+    cols = [
+        "t_s", "agent", "role", "group", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
+        "roll_rad", "pitch_rad", "yaw_rad", "cmd_n_mps2", "cmd_e_mps2", "cmd_d_mps2",
+        "slot_n_m", "slot_e_m", "track_err_m", "nn_dist_m", "limited_flags",
+    ]
+    t = np.repeat(log.t, N)
+    agent = np.tile(np.array(m.ids), K)
+    role = np.tile(m.roles, K)
+    grp = np.tile(group_name, K)
+    num = np.column_stack(
+        [
+            log.pos.reshape(-1, 3), log.vel.reshape(-1, 3), log.euler.reshape(-1, 3), log.cmd.reshape(-1, 3),
+            log.slot.reshape(-1, 3)[:, :2], log.track_err.reshape(-1), log.nn_dist.reshape(-1),
+        ]
+    )
+    lim = log.limited.reshape(-1)
+    with p1.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in range(len(t)):
+            w.writerow([f"{t[r]:.3f}", agent[r], role[r], grp[r], *(f"{x:.6g}" for x in num[r]), int(lim[r])])
+    p2 = folder / "targets.csv"
+    with p2.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "target", "n_m", "e_m", "vn_mps", "ve_mps"])
+        for k in range(K):
+            for j, tid in enumerate(m.target_ids):
+                tp, tv = log.target_pos[k, j], log.target_vel[k, j]
+                w.writerow([f"{log.t[k]:.3f}", tid, f"{tp[0]:.6g}", f"{tp[1]:.6g}", f"{tv[0]:.6g}", f"{tv[1]:.6g}"])
+    p3 = folder / "distance.csv"
+    with p3.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "min_pair_distance_m"])
+        mins = log.nn_dist.min(axis=1) if N > 1 else np.full(K, np.nan)
+        for k in range(K):
+            w.writerow([f"{log.t[k]:.3f}", f"{mins[k]:.6g}"])
+    return [p1, p2, p3]
+
+
+def write_run(res: SimResult, metrics: dict, out_dir: Path, plots: bool = True, animation: bool = True, progress=None) -> list[Path]:
+    """Write everything for one run into ``out_dir`` atomically; returns the written paths."""
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        (tmp / "scenario.json").write_text(res.mission.scenario.model_dump_json(indent=2))
+        write_timeseries(res, tmp)
+        if plots:
+            from encircle.viz.plots import write_figures
+
+            write_figures(res, tmp)
+        if animation:
+            from encircle.viz.animate import write_animation
+
+            write_animation(res, tmp / "animation.gif", progress=progress)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return sorted(out_dir.iterdir())

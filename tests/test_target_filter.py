@@ -1,0 +1,246 @@
+import numpy as np
+import pytest
+
+from encircle.perception.target_filter import (
+    KalmanTargetFilter,
+    Measurement,
+    TargetFilterConfig,
+    TargetTracker,
+    process_noise,
+    transition_matrix,
+)
+
+DT = 0.05  # 20 Hz
+
+
+def cv_truth(t):
+    p0, v = np.array([3.0, -2.0]), np.array([1.5, 0.8])
+    return p0 + v * t, v
+
+
+def circle_truth(t, r=15.0, w=0.2):
+    p = r * np.array([np.cos(w * t), np.sin(w * t)])
+    v = r * w * np.array([-np.sin(w * t), np.cos(w * t)])
+    a = -(w**2) * p
+    return p, v, a
+
+
+TINY = (1e-3) ** 2 * np.eye(2)
+
+
+def test_matrices():
+    F = transition_matrix("cv", 0.5)
+    np.testing.assert_allclose(F @ np.array([1, 2, 3, 4.0]), [2.5, 4.0, 3, 4])
+    F = transition_matrix("ca", 2.0)
+    np.testing.assert_allclose(F @ np.array([0, 0, 1, 0, 1, 2.0]), [4, 4, 3, 4, 1, 2])
+    Q = process_noise("cv", 0.1, 2.0)
+    assert np.allclose(Q, Q.T) and np.all(np.linalg.eigvalsh(Q) > 0)
+
+
+def test_noiseless_cv_converges():
+    tr = TargetTracker(TargetFilterConfig(model="cv", accel_psd=1e-3))
+    for k in range(200):
+        t = k * DT
+        p, _ = cv_truth(t)
+        tr.update(Measurement(t, p, TINY, source_id="r1", target_id=1))
+    est = tr.estimate(1)
+    p, v = cv_truth(est.t)
+    np.testing.assert_allclose(est.position, p, atol=1e-3)
+    np.testing.assert_allclose(est.velocity, v, atol=1e-3)
+    assert est.acceleration is None and est.chi.shape == (4,)
+    # prediction between detections: 1 s later
+    est2 = tr.estimate(1, est.t + 1.0)
+    np.testing.assert_allclose(est2.position, cv_truth(est.t + 1.0)[0], atol=1e-2)
+    assert est2.covariance[0, 0] > est.covariance[0, 0]
+
+
+def test_noiseless_turning_target_with_ca():
+    cfg = TargetFilterConfig(model="ca", jerk_psd=0.05)
+    tr = TargetTracker(cfg)
+    for k in range(600):
+        t = k * DT
+        p, _, _ = circle_truth(t)
+        tr.update(Measurement(t, p, TINY, target_id="car"))
+    est = tr.estimate("car")
+    p, v, a = circle_truth(est.t)
+    np.testing.assert_allclose(est.position, p, atol=2e-3)
+    np.testing.assert_allclose(est.velocity, v, atol=2e-2)
+    np.testing.assert_allclose(est.acceleration, a, atol=5e-2)
+    # the CV model lags on the turn more than CA does
+    tr_cv = TargetTracker(TargetFilterConfig(model="cv", accel_psd=1e-3, gate_probability=None))
+    for k in range(600):
+        t = k * DT
+        tr_cv.update(Measurement(t, circle_truth(t)[0], TINY, target_id="car"))
+    e_cv = tr_cv.estimate("car")
+    assert np.linalg.norm(e_cv.velocity - v) > 5 * np.linalg.norm(est.velocity - v)
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_filtered_error_below_raw_error(model):
+    rng = np.random.default_rng(0)
+    sigma = 0.5
+    R = sigma**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(model=model, accel_psd=0.05, jerk_psd=0.05))
+    raw, filt = [], []
+    for k in range(1200):
+        t = k * DT
+        p, _ = cv_truth(t)
+        z = p + sigma * rng.standard_normal(2)
+        tr.update(Measurement(t, z, R, source_id="r1", target_id=1))
+        if k > 100:
+            raw.append(np.linalg.norm(z - p))
+            filt.append(np.linalg.norm(tr.estimate(1).position - p))
+    raw, filt = np.mean(raw), np.mean(filt)
+    assert filt < 0.5 * raw, (raw, filt)
+    # velocity recovered from positions only
+    est = tr.estimate(1)
+    assert np.linalg.norm(est.velocity - cv_truth(est.t)[1]) < 0.3
+
+
+def test_outlier_rejected_and_counted():
+    rng = np.random.default_rng(1)
+    R = 0.1**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(accel_psd=0.1))
+    for k in range(100):
+        t = k * DT
+        tr.update(Measurement(t, cv_truth(t)[0] + 0.1 * rng.standard_normal(2), R, source_id="r2", target_id=5))
+    before = tr.estimate(5)
+    t = 100 * DT
+    tr.update(Measurement(t, cv_truth(t)[0] + np.array([15.0, -10.0]), R, source_id="r3", target_id=5))
+    after = tr.estimate(5)
+    assert tr.rejected_by_target[5] == 1
+    assert tr.rejected_by_source["r3"] == 1 and tr.rejected_by_source.get("r2", 0) == 0
+    assert tr.tracks[5].rejected_by_source["r3"] == 1
+    # state is the prediction only: still close to truth, not pulled towards the outlier
+    assert np.linalg.norm(after.position - cv_truth(t)[0]) < 0.2
+    assert after.n_updates == before.n_updates
+    c = tr.counters()
+    assert c["rejected_by_source"] == {"r3": 1}
+
+
+def test_consecutive_rejections_reinitialize():
+    cfg = TargetFilterConfig(accel_psd=0.01, max_consecutive_rejections=3)
+    tr = TargetTracker(cfg)
+    R = 0.05**2 * np.eye(2)
+    for k in range(50):
+        tr.update(Measurement(k * DT, np.zeros(2), R, target_id=1))
+    jump = np.array([30.0, 0.0])  # the target "teleports" (e.g. wrong association upstream)
+    for k in range(50, 53):
+        tr.update(Measurement(k * DT, jump, R, target_id=1))
+    assert tr.reinit_by_target[1] == 1 and tr.rejected_by_target[1] == 3
+    np.testing.assert_allclose(tr.estimate(1).position, jump)
+
+
+def test_track_lost_after_timeout_and_restarted():
+    cfg = TargetFilterConfig(loss_timeout_s=1.0)
+    tr = TargetTracker(cfg)
+    R = 0.1 * np.eye(2)
+    for k in range(20):
+        tr.update(Measurement(k * DT, cv_truth(k * DT)[0], R, target_id=1))
+        tr.update(Measurement(k * DT, np.array([50.0, 50.0]), R, target_id=2))
+    t_last = 19 * DT
+    # target 1 keeps being seen, target 2 disappears
+    for k in range(20, 60):
+        t = k * DT
+        tr.update(Measurement(t, cv_truth(t)[0], R, target_id=1))
+        tr.step(t)
+        if t - t_last <= 1.0:
+            assert 2 in tr.tracks
+    assert 2 not in tr.tracks and 1 in tr.tracks
+    assert [tid for tid, _ in tr.lost] == [2]
+    assert set(tr.estimates(60 * DT)) == {1}
+    tr.update(Measurement(3.0, np.array([51.0, 50.0]), R, target_id=2))
+    assert tr.tracks[2].n_updates == 1
+
+
+def test_confirmation_after_k_hits_in_window():
+    tr = TargetTracker(TargetFilterConfig(confirm_hits=3, confirm_window_s=0.5))
+    R = 0.1 * np.eye(2)
+    tr.update(Measurement(0.0, np.zeros(2), R, target_id=1))
+    tr.update(Measurement(1.0, np.zeros(2), R, target_id=1))  # first hit falls out of the window
+    assert tr.estimates() == {} and 1 in tr.estimates(include_tentative=True)
+    tr.update(Measurement(1.1, np.zeros(2), R, target_id=1))
+    assert tr.estimates() == {}
+    tr.update(Measurement(1.2, np.zeros(2), R, target_id=1))
+    assert set(tr.estimates()) == {1} and tr.estimates()[1].confirmed
+
+
+def test_two_sources_fuse():
+    """Source A is precise along north, B along east: fused covariance beats each alone in both axes."""
+    rng = np.random.default_rng(2)
+    RA = np.diag([0.05**2, 1.0**2])
+    RB = np.diag([1.0**2, 0.05**2])
+
+    def run(sources):
+        tr = TargetTracker(TargetFilterConfig(accel_psd=0.05))
+        errs = []
+        for k in range(400):
+            t = k * DT
+            p, _ = cv_truth(t)
+            for name, R in sources:
+                # different sources see the target at slightly different times
+                tm = t + (0.0 if name == "A" else 0.02)
+                pm, _ = cv_truth(tm)
+                z = rng.multivariate_normal(pm, R)
+                tr.update(Measurement(tm, z, R, source_id=name, target_id=0))
+            if k > 100:
+                e = tr.estimate(0, t + 0.02)
+                errs.append(e.position - cv_truth(e.t)[0])
+        errs = np.array(errs)
+        return tr.estimate(0, 400 * DT).covariance[:2, :2], np.sqrt((errs**2).mean(0)), tr
+
+    PA, eA, _ = run([("A", RA)])
+    PB, eB, _ = run([("B", RB)])
+    PAB, eAB, tr = run([("A", RA), ("B", RB)])
+    assert PAB[0, 0] < PB[0, 0] and PAB[1, 1] < PA[1, 1]
+    assert PAB[0, 0] < PA[0, 0] and PAB[1, 1] < PB[1, 1]
+    assert eAB[0] < eB[0] and eAB[1] < eA[1]
+    assert tr.accepted_by_source["A"] > 350 and tr.accepted_by_source["B"] > 350
+
+
+def test_out_of_order_buffer_and_stale_drop():
+    R = 0.01 * np.eye(2)
+    # no buffer: a late measurement is dropped and counted
+    tr = TargetTracker(TargetFilterConfig())
+    tr.update(Measurement(1.0, np.zeros(2), R, source_id="s", target_id=1))
+    tr.update(Measurement(0.9, np.zeros(2), R, source_id="late", target_id=1))
+    assert tr.stale_by_source == {"late": 1} and tr.tracks[1].n_updates == 1
+    # with a 0.2 s buffer the same pair is sorted and both are used
+    tr = TargetTracker(TargetFilterConfig(reorder_buffer_s=0.2))
+    tr.add(Measurement(1.0, np.zeros(2), R, source_id="s", target_id=1))
+    tr.add(Measurement(0.9, np.zeros(2), R, source_id="late", target_id=1))
+    tr.step(1.05)
+    assert 1 not in tr.tracks  # still in the buffer
+    tr.step(1.25)
+    assert tr.tracks[1].n_updates == 2 and not tr.stale_by_source
+    assert tr.tracks[1].kf.t == pytest.approx(1.0)
+
+
+def test_unlabelled_nearest_neighbour_association():
+    rng = np.random.default_rng(3)
+    R = 0.1**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(accel_psd=0.1))
+    starts = {"a": np.array([0.0, 0.0]), "b": np.array([20.0, 5.0])}
+    vel = {"a": np.array([1.0, 0.0]), "b": np.array([0.0, -1.0])}
+    for tid in starts:  # labelled first hits
+        tr.update(Measurement(0.0, starts[tid], R, target_id=tid))
+    for k in range(1, 100):
+        t = k * DT
+        order = list(starts)
+        rng.shuffle(order)
+        for tid in order:
+            z = starts[tid] + vel[tid] * t + 0.1 * rng.standard_normal(2)
+            tr.update(Measurement(t, z, R, target_id=None))
+    assert set(tr.tracks) == {"a", "b"}
+    for tid in starts:
+        est = tr.estimate(tid)
+        np.testing.assert_allclose(est.velocity, vel[tid], atol=0.3)
+    # a far-away unlabelled detection starts a new automatic track
+    tr.update(Measurement(100 * DT, np.array([-80.0, 80.0]), R))
+    assert any(isinstance(k, int) and k >= 1_000_000 for k in tr.tracks)
+
+
+def test_filter_rejects_backward_prediction():
+    kf = KalmanTargetFilter(TargetFilterConfig(), 1.0, np.zeros(2), np.eye(2))
+    with pytest.raises(ValueError, match="backwards"):
+        kf.predict(0.5)
