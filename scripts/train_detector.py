@@ -61,7 +61,11 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="yolov5s.yaml", help="Ultralytics model config (random init)")
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--imgsz", type=int, default=416)
+    ap.add_argument("--imgsz", type=int, default=416, help="training image size")
+    ap.add_argument("--export-imgsz", type=int, default=416, help="ONNX input size (the detector's 416×416)")
+    ap.add_argument("--data-yaml", type=Path, default=None,
+                    help="Ultralytics data file for training (default: DATA_DIR/data.yaml); e.g. one whose val "
+                         "split is a subset, to keep the per-epoch validation cheap")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (Ultralytics would set 1)")
     ap.add_argument("--project", type=Path, default=Path("/work/encircle-train/runs"))
@@ -76,6 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--close-mosaic", type=int, default=5)
     ap.add_argument("--lr0", type=float, default=0.01)
     ap.add_argument("--patience", type=int, default=100)
+    ap.add_argument("--warmup-epochs", type=float, default=1.0)
     args = ap.parse_args(argv)
 
     build = args.project.parent
@@ -89,6 +94,8 @@ def main(argv=None) -> int:
 
         print(f"rendering data set into {args.data_dir} (train seed {args.seed}, val seed {args.val_seed})")
         generate_dataset(args.data_dir, n_train=args.n_train, n_val=args.n_val, seed=args.seed, val_seed=args.val_seed)
+    if args.data_yaml is not None:
+        data_yaml = args.data_yaml
 
     import torch
     from ultralytics import YOLO, settings
@@ -116,14 +123,14 @@ def main(argv=None) -> int:
                 device="cpu", workers=args.workers, project=str(args.project), name=args.name, exist_ok=True,
                 pretrained=False, amp=False, save_period=1, cache="ram", plots=False, seed=args.seed,
                 deterministic=False, mosaic=args.mosaic, close_mosaic=args.close_mosaic, lr0=args.lr0,
-                patience=args.patience, verbose=True,
+                patience=args.patience, warmup_epochs=args.warmup_epochs, verbose=True,
             )
         print(f"training finished in {(time.time() - t0) / 60:.1f} min")
 
     # 3. export
     weights = args.weights or (run_dir / "weights" / "best.pt")
     model = YOLO(str(weights))
-    onnx_path = Path(model.export(format="onnx", imgsz=args.imgsz, opset=17, simplify=False, dynamic=False,
+    onnx_path = Path(model.export(format="onnx", imgsz=args.export_imgsz, opset=17, simplify=False, dynamic=False,
                                   half=False, batch=1, device="cpu"))
     args.out.mkdir(parents=True, exist_ok=True)
     fp32 = args.out / "yolov5s-synthetic.onnx"
@@ -133,9 +140,10 @@ def main(argv=None) -> int:
     # 4. quantize
     if not args.no_quantize:
         int8 = args.out / "yolov5s-synthetic-int8.onnx"
-        quantize_conv_int8(fp32, int8, args.data_dir, args.imgsz, args.calib_frames)
+        quantize_conv_int8(fp32, int8, args.data_dir, args.export_imgsz, args.calib_frames)
         print(f"quantized {int8} ({int8.stat().st_size / 1e6:.1f} MB)")
-    info = {"weights": str(weights), "model_cfg": args.model, "imgsz": args.imgsz, "epochs": args.epochs,
+    info = {"weights": str(weights), "model_cfg": args.model, "train_imgsz": args.imgsz,
+            "export_imgsz": args.export_imgsz, "epochs": args.epochs,
             "batch": args.batch, "seed": args.seed, "val_seed": args.val_seed, "data_dir": str(args.data_dir)}
     (args.out / "train_info.json").write_text(json.dumps(info, indent=1))
     return 0

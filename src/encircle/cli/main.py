@@ -194,7 +194,7 @@ def gains(
         _fail(f"infeasible: {exc}")
     if json_out:
         out.print_json(json.dumps([
-            {"name": nme, "kp": d.kp, "kv": d.kv, "tau": d.tau, "phi": d.phi, "eta": d.eta, "slowest_mode": d.slowest,
+            {"name": nme, "kp": d.kp, "kv": d.kv, "tau": d.tau, "phi": d.phi, "eta": d.eta, "slowest_mode": d.slowest, "method": d.method,
              "eigenvalues": [[float(z.real), float(z.imag)] for z in d.eigenvalues]} for nme, d in results
         ]))
         return
@@ -202,7 +202,7 @@ def gains(
         out.print(f"[bold]{nme}[/]: μ = \\[k_p, k_v] = \\[{d.kp:.4f}, {d.kv:.4f}]   τ = {d.tau:.4f}   φ = {d.phi:.4f}   η = {d.eta}")
         ev = sorted(d.eigenvalues, key=lambda z: -z.real)
         out.print("  closed-loop eigenvalues: " + ", ".join(f"{z.real:.3f}{z.imag:+.3f}j" for z in ev))
-        out.print(f"  slowest mode {d.slowest:.4f} ≤ −η/2 = {-d.eta / 2:.4f}: verified")
+        out.print(f"  slowest mode {d.slowest:.4f} ≤ −η/2 = {-d.eta / 2:.4f}: verified ({'Theorem 2 LMI' if d.method == 'theorem2' else 'eigenvalue fallback, φ ≤ 0'})")
 
 
 def main():  # pragma: no cover

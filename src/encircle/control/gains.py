@@ -37,6 +37,7 @@ class GainDesign:
     eta: float
     P: np.ndarray = field(repr=False)
     eigenvalues: np.ndarray = field(repr=False)
+    method: str = "theorem2"  # or "eigenvalue" (fallback when φ ≤ 0)
 
     @property
     def mu(self) -> np.ndarray:
@@ -63,34 +64,47 @@ def algebraic_connectivity(Lf: np.ndarray) -> float:
 def design_gains(Lf: np.ndarray, eta: float = 1.0, tau: float | None = None, tau_margin: float = 1.2) -> GainDesign:
     """Solve the corrected Theorem-2 condition for μ = [k_p, k_v] and verify the decay rate η/2.
 
-    ``tau`` defaults to ``tau_margin / (2 φ)`` (1.2 times the bound). Raises :class:`GainDesignError`
-    with the reason when φ ≤ 0, τ ≤ 1/(2φ), η ≤ 0 or the verification fails.
+    ``tau`` defaults to ``tau_margin / (2 φ)`` (1.2 times the bound). When ``φ ≤ 0`` (possible for
+    directed graphs that do have a spanning tree, e.g. a star pinned at its hub) Theorem 2 is silent;
+    then the same Riccati gain is scaled with ``τ = margin / (2 min Re λ(L_f))`` (the per-mode
+    condition of the eigen-decomposition, ``method = "eigenvalue"``), increased until the
+    eigenvalue check passes. Raises :class:`GainDesignError` with the reason when L_f has an
+    eigenvalue with non-positive real part (no spanning tree), τ ≤ 1/(2φ), η ≤ 0, or the
+    verification fails.
     """
     Lf = np.asarray(Lf, dtype=float)
     if eta <= 0:
         raise GainDesignError(f"eta must be > 0 (decay rate), got {eta}")
-    phi = algebraic_connectivity(Lf)
-    if phi <= 1e-12:
+    lam = np.linalg.eigvals(Lf)
+    if lam.real.min() <= 1e-12:
         raise GainDesignError(
-            f"phi = lambda_min((L_f + L_f^T)/2) = {phi:.4g} <= 0: Theorem 2 does not apply to this topology/pinning "
-            "(pin more agents or make the graph more symmetric)"
+            f"L_f has an eigenvalue with real part {lam.real.min():.3g} <= 0: the target-rooted graph has no spanning tree"
         )
-    bound = 1.0 / (2.0 * phi)
-    if tau is None:
-        tau = tau_margin * bound
-    if tau <= bound:
-        raise GainDesignError(f"tau = {tau:.4g} must exceed 1/(2 phi) = {bound:.4g}")
+    phi = algebraic_connectivity(Lf)
     A = M1 + 0.5 * eta * np.eye(2)
     X = solve_continuous_are(A, M2, np.eye(2), np.eye(1))
     P = np.linalg.inv(X)
     lmi = M1 @ P + P @ M1.T - M2 @ M2.T + eta * P
     if np.linalg.eigvalsh(0.5 * (lmi + lmi.T)).max() >= 0 or np.linalg.eigvalsh(P).min() <= 0:
         raise GainDesignError("Riccati solution does not satisfy the LMI (numerical failure)")
-    mu = -tau * (M2.T @ X)
-    kp, kv = float(mu[0, 0]), float(mu[0, 1])
-    eig = np.linalg.eigvals(closed_loop_matrix(Lf, kp, kv))
-    if eig.real.max() > -0.5 * eta + 1e-9:
-        raise GainDesignError(
-            f"verification failed: slowest closed-loop mode {eig.real.max():.4g} > -eta/2 = {-0.5 * eta:.4g}"
-        )
-    return GainDesign(kp=kp, kv=kv, tau=float(tau), phi=phi, eta=float(eta), P=P, eigenvalues=eig)
+    method = "theorem2"
+    if phi > 1e-12:
+        bound = 1.0 / (2.0 * phi)
+        if tau is None:
+            tau = tau_margin * bound
+        if tau <= bound:
+            raise GainDesignError(f"tau = {tau:.4g} must exceed 1/(2 phi) = {bound:.4g}")
+        taus = [tau]
+    else:
+        method = "eigenvalue"
+        t0 = tau if tau is not None else tau_margin / (2.0 * lam.real.min())
+        taus = [t0 * 1.5**k for k in range(12)]
+    for tau_k in taus:
+        mu = -tau_k * (M2.T @ X)
+        kp, kv = float(mu[0, 0]), float(mu[0, 1])
+        eig = np.linalg.eigvals(closed_loop_matrix(Lf, kp, kv))
+        if eig.real.max() <= -0.5 * eta + 1e-9:
+            return GainDesign(kp=kp, kv=kv, tau=float(tau_k), phi=phi, eta=float(eta), P=P, eigenvalues=eig, method=method)
+    raise GainDesignError(
+        f"verification failed: slowest closed-loop mode {eig.real.max():.4g} > -eta/2 = {-0.5 * eta:.4g} (method {method})"
+    )

@@ -120,6 +120,7 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     mission: Mission | None = None,
     target_estimator=None,
+    initial_velocity: np.ndarray | None = None,
 ) -> SimResult:
     """Run a scenario; deterministic for ``scn.seed``."""
     wall0 = time.perf_counter()
@@ -134,6 +135,8 @@ def simulate(
     sensor = OwnStateSensor(scn.noise, N, rng, T)
     book = SlotBook(m)
     state = SwarmState.at_rest(m.start_pos, m.yaw)
+    if initial_velocity is not None:
+        state.vel[:] = initial_velocity
     if hasattr(m.vehicle, "reset"):
         m.vehicle.reset()
     Rs = scn.avoidance.Rs_m

@@ -1,0 +1,197 @@
+"""``encircle agent | ground | swarm | replay``: the distributed swarm over MQTT (issue 5).
+
+The commands only parse arguments and call ``encircle.swarm``. ``register(app)`` adds them to the main
+``encircle`` app; ``python -m encircle.cli.swarm_cmds COMMAND ...`` runs them standalone (the launcher
+starts its processes this way).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+import yaml
+
+
+def _sets(sets: list[str] | None) -> dict:
+    out = {}
+    for s in sets or []:
+        if "=" not in s:
+            raise typer.BadParameter(f"--set {s!r}: expected PATH=VALUE")
+        k, v = s.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def _fail(msg: str, code: int = 2):
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def agent_cmd(
+    id: int = typer.Option(..., "--id", help="agent index in the scenario (0-based, scenario order) = wire id"),
+    scenario: str = typer.Option(..., "--scenario", help="scenario YAML file or built-in name"),
+    broker: str = typer.Option("mqtt://127.0.0.1:1883", "--broker", help="mqtt://HOST:PORT or mqtts://HOST:PORT"),
+    swarm: str = typer.Option("encircle", help="swarm name (topic prefix encircle/<swarm>/)"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field"),
+    credentials: Optional[str] = typer.Option(None, help="credentials.json of the swarm (secure broker)"),
+    ca_cert: Optional[str] = typer.Option(None, help="CA certificate (TLS)"),
+    lockstep: bool = typer.Option(False, help="advance period k only with every neighbour's period-k state"),
+    start_file: Optional[str] = typer.Option(None, help="wait for {\"t0\": UNIX time} in this file"),
+    t0: Optional[float] = typer.Option(None, help="mission start (UNIX time); default: now"),
+    log_dir: Optional[str] = typer.Option(None, help="write agent-ID.npz/.json here at the end"),
+    ready_file: Optional[str] = typer.Option(None, help="touched once connected and subscribed"),
+    loss: float = typer.Option(0.0, help="fault injection: received-message loss rate"),
+    delay: float = typer.Option(0.0, help="fault injection: delay of every received message (s)"),
+    jitter: float = typer.Option(0.0, help="fault injection: extra uniform delay in [0, jitter] (s)"),
+    fault_seed: int = typer.Option(0, help="seed of the loss/jitter draws"),
+    avoid_scope: str = typer.Option("swarm", help="swarm: subscribe to every other agent; group: own group only"),
+    targets: str = typer.Option("oracle", help="oracle (scenario trajectory) | messages (recon estimates)"),
+    hold_after: float = typer.Option(0.5, help="failsafe: all silent this long -> hold position (s)"),
+    land_after: float = typer.Option(10.0, help="failsafe: ground station silent this long -> land (s)"),
+    geofence_radius: float = typer.Option(500.0, help="failsafe: horizontal radius about the origin (m)"),
+    geofence_alt: float = typer.Option(60.0, help="failsafe: maximum altitude (m)"),
+    stale: float = typer.Option(0.25, help="a neighbour older than this leaves consensus/avoidance (s)"),
+):
+    """One agent: its own vehicle model (SITL) and the distributed law at the control rate."""
+    from encircle.config.scenario import ScenarioError
+    from encircle.swarm.agent import AgentOptions, agent_main
+
+    opt = AgentOptions(swarm=swarm, lockstep=lockstep, avoid_scope=avoid_scope, targets=targets, hold_after_s=hold_after,
+                       land_after_s=land_after, geofence_radius_m=geofence_radius, geofence_max_alt_m=geofence_alt,
+                       stale_s=stale)
+    try:
+        rc = agent_main(scenario, id, broker, overrides=_sets(set_), credentials=credentials, ca_cert=ca_cert,
+                        start_file=start_file, t0=t0, log_dir=log_dir, ready_file=ready_file, loss=loss, delay_s=delay,
+                        jitter_s=jitter, fault_seed=fault_seed, options=opt)
+    except (ScenarioError, ValueError, KeyError) as exc:
+        _fail(str(exc))
+    raise typer.Exit(rc)
+
+
+def ground_cmd(
+    scenario: str = typer.Option(..., "--scenario", help="scenario YAML file or built-in name"),
+    broker: str = typer.Option("mqtt://127.0.0.1:1883", "--broker", help="mqtt://HOST:PORT or mqtts://HOST:PORT"),
+    swarm: str = typer.Option("encircle", help="swarm name"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field"),
+    credentials: Optional[str] = typer.Option(None, help="credentials.json of the swarm (secure broker)"),
+    ca_cert: Optional[str] = typer.Option(None, help="CA certificate (TLS)"),
+    record: Optional[str] = typer.Option("swarm-record.encrec", help="record every message to this file"),
+    summary: Optional[str] = typer.Option(None, help="write the monitor summary (JSON) here at the end"),
+    start_file: Optional[str] = typer.Option(None, help="wait for {\"t0\": UNIX time} in this file"),
+    t0: Optional[float] = typer.Option(None, help="mission start (UNIX time); default: now"),
+    ready_file: Optional[str] = typer.Option(None, help="touched once connected"),
+    duration: Optional[float] = typer.Option(None, help="run this long (s); default: the scenario's duration"),
+    command: list[str] = typer.Option([], "--command", help="T:KIND[:ADDRESS] e.g. 12:land:all, 8:return:agent=2"),
+    lost_after: float = typer.Option(1.0, help="flag an agent lost after this much silence (s)"),
+    lockstep: bool = typer.Option(False, help="the agents run in lockstep (record until every last state)"),
+    faults: Optional[str] = typer.Option(None, help="fault plan (JSON) to note in the recording"),
+):
+    """The ground station: monitor, command (with acks and retries), record every message."""
+    from encircle.config.scenario import ScenarioError
+    from encircle.swarm.ground import ground_main
+
+    try:
+        rc = ground_main(scenario, broker, overrides=_sets(set_), swarm=swarm, credentials=credentials, ca_cert=ca_cert,
+                         record=record, summary=summary, start_file=start_file, t0=t0, ready_file=ready_file,
+                         duration_s=duration, commands=command, lost_after_s=lost_after, lockstep=lockstep,
+                         faults=json.loads(faults) if faults else None)
+    except (ScenarioError, ValueError, KeyError) as exc:
+        _fail(str(exc))
+    raise typer.Exit(rc)
+
+
+def swarm_cmd(
+    scenario: str = typer.Argument(..., help="scenario YAML file or built-in name"),
+    out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/NAME-swarm)"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field"),
+    seed: Optional[int] = typer.Option(None, help="override the scenario's seed"),
+    secure: bool = typer.Option(False, "--secure", help="per-agent credentials, use_username_as_clientid, ACL"),
+    tls: bool = typer.Option(False, "--tls", help="TLS listener (with --secure)"),
+    lockstep: bool = typer.Option(False, "--lockstep", help="barrier on every neighbour's period-k state"),
+    loss: float = typer.Option(0.0, help="fault: received-message loss rate"),
+    delay: float = typer.Option(0.0, help="fault: message delay (s)"),
+    jitter: float = typer.Option(0.0, help="fault: uniform jitter (s)"),
+    kill: list[str] = typer.Option([], "--kill", help="fault: AGENT@T kills agent AGENT (index) at mission time T"),
+    broker_outage: Optional[str] = typer.Option(None, help="fault: T1:T2 stops the broker at T1, starts it at T2"),
+    command: list[str] = typer.Option([], "--command", help="ground-station command T:KIND[:ADDRESS]"),
+    no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG figures"),
+    animation: bool = typer.Option(False, "--animation", help="also write the GIF"),
+):
+    """A swarm over a real broker: mosquitto + ground station + one process per agent; same outputs as `run`."""
+    from encircle.comms.broker import MosquittoNotFound, find_mosquitto
+    from encircle.config.scenario import ScenarioError, load_scenario
+    from encircle.swarm.faults import FaultPlan, parse_kill, parse_outage
+    from encircle.swarm.launcher import SwarmRun, run_swarm
+
+    try:
+        find_mosquitto()
+    except MosquittoNotFound as exc:
+        _fail(str(exc), 3)
+    overrides = _sets(set_)
+    if seed is not None:
+        overrides["seed"] = seed
+    try:
+        scn = load_scenario(scenario, overrides)
+        faults = FaultPlan(loss, delay, jitter, parse_kill(kill), parse_outage(broker_outage), seed=scn.seed)
+    except (ScenarioError, ValueError) as exc:
+        _fail(str(exc))
+    if tls and not secure:
+        secure = True
+    out_dir = out_dir or Path("results") / f"{Path(scenario).stem}-swarm"
+    cfg = SwarmRun(scn, out_dir, secure=secure, tls=tls, lockstep=lockstep, faults=faults, commands=command,
+                   plots=not no_plots, animation=animation)
+    typer.echo(f"swarm {scn.name}: {len(scn.agents)} agents + ground station over mosquitto "
+               f"({'lockstep' if lockstep else 'free-running 20 Hz'}{', secure' if secure else ''}{', TLS' if tls else ''})", err=True)
+    try:
+        m = run_swarm(cfg)
+    except KeyboardInterrupt:
+        typer.echo("interrupted: every process and the broker were stopped", err=True)
+        raise typer.Exit(130)
+    _print(m, out_dir)
+
+
+def replay_cmd(
+    record: Path = typer.Argument(..., help="a recording written by the ground station (*.encrec)"),
+    out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/<record name>)"),
+    agent_logs: Optional[Path] = typer.Option(None, help="folder with agent-K.npz logs (true states, attitudes)"),
+    no_plots: bool = typer.Option(False, "--no-plots"),
+    animation: bool = typer.Option(False, "--animation"),
+):
+    """A recording -> the same metrics.json, time series and figures as a simulation."""
+    from encircle.swarm.replay import replay
+
+    if not record.exists():
+        _fail(f"{record}: no such file")
+    out_dir = out_dir or Path("results") / record.stem
+    m = replay(record, out_dir, agent_logs=agent_logs, plots=not no_plots, animation=animation)
+    _print(m, out_dir)
+
+
+def _print(m: dict, out_dir: Path) -> None:
+    try:
+        from encircle.cli.main import print_metrics
+
+        print_metrics(m, out_dir)
+    except Exception:  # pragma: no cover - keep the standalone app independent of main's table
+        typer.echo(json.dumps({k: m.get(k) for k in ("encirclement_time_s", "min_distance_m", "collisions")}))
+    sw = m.get("swarm", {})
+    if sw.get("lost_agents"):
+        typer.echo(f"lost agents: {', '.join(sw['lost_agents'])}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``agent``, ``ground``, ``swarm``, ``replay`` to the ``encircle`` app."""
+    app.command("agent")(agent_cmd)
+    app.command("ground")(ground_cmd)
+    app.command("swarm")(swarm_cmd)
+    app.command("replay")(replay_cmd)
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="encircle swarm commands (standalone)")
+register(app)
+
+if __name__ == "__main__":
+    app()

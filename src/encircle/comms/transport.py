@@ -1,0 +1,436 @@
+"""The transport an agent (or the ground station) talks through, and what an agent keeps of its neighbours.
+
+``Transport`` is the one interface (DESIGN §3.8): ``subscribe(filter)``, ``publish(topic, payload, qos,
+retain, expiry_s)``, ``poll() -> [(t_received, topic, payload), ...]`` (messages due now, in order),
+``wait(timeout_s)`` (block until something may be due), ``connected``, ``clock()`` and ``close()``.
+The agent's control code only sees what ``poll`` returns, so it is the same code over
+
+* ``InProcessTransport`` (endpoints of one ``InProcessBus``): a virtual or wall clock; per-receiver delay,
+  jitter and loss (``faults.LinkImpairment``), a communication range (messages farther than ``range_m``
+  between publisher and receiver are not delivered), retained messages with expiry, last wills, and a
+  "broker down" switch;
+* ``MqttTransport``: paho-mqtt MQTT v5 through ``comms.mqtt_client.MqttClient`` (TCP_NODELAY, reconnect
+  backoff 0.1-2 s, re-subscribe), with the same impairment applied on reception.
+
+``NeighbourTable`` keeps each neighbour's newest accepted state (by sequence number), its age, and its
+position extrapolated by its velocity for that age; a neighbour whose newest state is older than
+``max_age_s`` (0.25 s = 5 periods by default) is *not fresh*: it leaves consensus (the remaining weights
+are renormalized to the same in-degree, ``renormalize_weights``) and avoidance until a fresh state
+arrives. Every change (left / rejoined) is logged as an event.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+from paho.mqtt.client import topic_matches_sub
+
+Received = tuple[float, str, bytes]
+
+__all__ = [
+    "Transport", "Received", "InProcessBus", "InProcessTransport", "MqttTransport", "NeighbourTable",
+    "NeighbourView", "renormalize_weights", "topic_matches",
+]
+
+
+def topic_matches(topic_filter: str, topic: str) -> bool:
+    """MQTT filter matching (``+``, ``#``), paho's implementation."""
+    return topic_matches_sub(topic_filter, topic)
+
+
+@runtime_checkable
+class Transport(Protocol):
+    def clock(self) -> float: ...
+
+    @property
+    def connected(self) -> bool: ...
+
+    def subscribe(self, topic_filter: str, qos: int = 0) -> None: ...
+
+    def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False,
+                expiry_s: int | None = None) -> None: ...
+
+    def poll(self) -> list[Received]: ...
+
+    def wait(self, timeout_s: float) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _DelayQueue:
+    """Messages waiting for their delivery time (impairment delay); thread-safe."""
+
+    def __init__(self):
+        self._heap: list[tuple[float, int, Received]] = []
+        self._count = itertools.count()
+        self._lock = threading.Lock()
+
+    def push(self, due: float, item: Received) -> None:
+        with self._lock:
+            heapq.heappush(self._heap, (due, next(self._count), item))
+
+    def pop_due(self, now: float) -> list[Received]:
+        out = []
+        with self._lock:
+            while self._heap and self._heap[0][0] <= now:
+                out.append(heapq.heappop(self._heap)[2])
+        return out
+
+    def next_due(self) -> float | None:
+        with self._lock:
+            return self._heap[0][0] if self._heap else None
+
+    def clear(self) -> None:
+        with self._lock:
+            self._heap.clear()
+
+
+# ----------------------------------------------------------------------------------------- in process
+
+
+class InProcessBus:
+    """A broker in the same process. ``clock`` is shared by every endpoint (a virtual clock for
+    simulation, ``time.time`` otherwise). ``range_m``: no delivery beyond this distance between the
+    publisher's and the receiver's positions (endpoints give a ``position()`` callable)."""
+
+    def __init__(self, clock: Callable[[], float] = time.time, range_m: float | None = None):
+        self.clock = clock
+        self.range_m = range_m
+        self.endpoints: list[InProcessTransport] = []
+        self._retained: dict[str, tuple[bytes, float | None]] = {}
+        self.down = False
+        self.delivered = 0
+        self.out_of_range = 0
+
+    def endpoint(self, name: str, position: Callable[[], np.ndarray] | None = None, impairment=None) -> "InProcessTransport":
+        ep = InProcessTransport(self, name, position, impairment)
+        self.endpoints.append(ep)
+        return ep
+
+    def set_down(self, down: bool) -> None:
+        """Broker stopped (True) / started again (False). While down nothing is delivered; retained
+        messages are lost on the stop (like mosquitto with ``persistence false``)."""
+        if down and not self.down:
+            self._retained.clear()
+            for ep in self.endpoints:
+                ep._delayed.clear()
+        self.down = down
+
+    def _route(self, sender: "InProcessTransport", topic: str, payload: bytes, retain: bool, expiry_s) -> None:
+        if self.down or not sender.alive:
+            return
+        now = self.clock()
+        if retain:
+            if payload:
+                self._retained[topic] = (payload, None if expiry_s is None else now + expiry_s)
+            else:
+                self._retained.pop(topic, None)
+        p_src = sender.position() if (self.range_m is not None and sender.position is not None) else None
+        for ep in self.endpoints:
+            if not ep.alive or not any(topic_matches(f, topic) for f in ep.filters):
+                continue
+            if p_src is not None and ep.position is not None:
+                if float(np.linalg.norm(np.asarray(ep.position()) - p_src)) > self.range_m:
+                    self.out_of_range += 1
+                    continue
+            ep._deliver(now, topic, payload)
+
+    def _retained_for(self, topic_filter: str) -> list[tuple[str, bytes]]:
+        now = self.clock()
+        out = []
+        for t, (p, exp) in list(self._retained.items()):
+            if exp is not None and now >= exp:
+                del self._retained[t]
+                continue
+            if topic_matches(topic_filter, t):
+                out.append((t, p))
+        return out
+
+
+class InProcessTransport:
+    """One client of an ``InProcessBus``."""
+
+    def __init__(self, bus: InProcessBus, name: str, position=None, impairment=None):
+        self.bus = bus
+        self.name = name
+        self.position = position
+        self.impairment = impairment
+        self.filters: list[str] = []
+        self.alive = True
+        self.will: tuple[str, bytes, bool] | None = None
+        self._delayed = _DelayQueue()
+        self._ready: deque[Received] = deque()
+        self.published = 0
+
+    def clock(self) -> float:
+        return self.bus.clock()
+
+    @property
+    def connected(self) -> bool:
+        return self.alive and not self.bus.down
+
+    def set_will(self, topic: str, payload: bytes, retain: bool = True) -> None:
+        self.will = (topic, payload, retain)
+
+    def subscribe(self, topic_filter: str, qos: int = 0) -> None:
+        self.filters.append(topic_filter)
+        if not self.bus.down:
+            for t, p in self.bus._retained_for(topic_filter):
+                self._deliver(self.bus.clock(), t, p)
+
+    def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False, expiry_s: int | None = None) -> None:
+        self.published += 1
+        self.bus._route(self, topic, bytes(payload), retain, expiry_s)
+
+    def _deliver(self, now: float, topic: str, payload: bytes) -> None:
+        due = now if self.impairment is None else self.impairment.schedule(now)
+        if due is None:
+            return
+        self.bus.delivered += 1
+        if due <= now:
+            self._ready.append((now, topic, payload))
+        else:
+            self._delayed.push(due, (due, topic, payload))
+
+    def poll(self) -> list[Received]:
+        out = list(self._ready)
+        self._ready.clear()
+        delayed = self._delayed.pop_due(self.bus.clock())
+        if delayed:
+            out.extend(delayed)
+        return out
+
+    def wait(self, timeout_s: float) -> None:  # nothing arrives asynchronously in process
+        return None
+
+    def kill(self) -> None:
+        """The process dies: its last will goes out (the broker noticed the dropped connection)."""
+        if not self.alive:
+            return
+        if self.will is not None and not self.bus.down:
+            t, p, r = self.will
+            self.bus._route(self, t, p, r, None)
+        self.alive = False
+
+    def close(self) -> None:
+        self.alive = False
+
+
+# ------------------------------------------------------------------------------------------------ MQTT
+
+
+class MqttTransport:
+    """``Transport`` over a real broker (paho-mqtt, MQTT v5). ``impairment`` (optional) is applied on
+    reception: the message is dropped or held for its delay before ``poll`` returns it."""
+
+    def __init__(self, client_id: str, host: str = "127.0.0.1", port: int = 1883, *, username=None, password=None,
+                 ca_cert=None, will: tuple[str, bytes, int, bool, int | None] | None = None, impairment=None,
+                 keepalive_s: int = 2, on_raw: Callable[[float, str, bytes], None] | None = None):
+        from paho.mqtt.packettypes import PacketTypes
+        from paho.mqtt.properties import Properties
+
+        from encircle.comms.mqtt_client import MqttClient
+
+        self._Properties, self._PacketTypes = Properties, PacketTypes
+        will_arg = None
+        if will is not None:
+            topic, payload, qos, retain, expiry = will
+            props = None
+            if expiry is not None:
+                props = Properties(PacketTypes.WILLMESSAGE)
+                props.MessageExpiryInterval = int(expiry)
+            will_arg = (topic, payload, qos, retain, props)
+        self.impairment = impairment
+        self.on_raw = on_raw
+        self._ready: deque[Received] = deque()
+        self._delayed = _DelayQueue()
+        self._cv = threading.Condition()
+        self.client = MqttClient(client_id, host, port, username=username, password=password, ca_cert=ca_cert,
+                                 keepalive_s=keepalive_s, on_message=self._on_message, will=will_arg)
+        self.received = 0
+
+    def clock(self) -> float:
+        return time.time()
+
+    def start(self) -> "MqttTransport":
+        self.client.start()
+        return self
+
+    def wait_connected(self, timeout_s: float = 10.0) -> bool:
+        return self.client.wait_connected(timeout_s)
+
+    @property
+    def connected(self) -> bool:
+        return self.client.connected.is_set()
+
+    def subscribe(self, topic_filter: str, qos: int = 0) -> None:
+        self.client.subscribe(topic_filter, qos)
+
+    def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False, expiry_s: int | None = None) -> None:
+        if expiry_s is None:
+            self.client.publish(topic, payload, qos=qos, retain=retain)
+            return
+        props = self._Properties(self._PacketTypes.PUBLISH)
+        props.MessageExpiryInterval = int(expiry_s)
+        self.client.paho.publish(topic, payload, qos=qos, retain=retain, properties=props)
+
+    def _on_message(self, topic: str, payload: bytes) -> None:  # paho's thread
+        now = time.time()
+        self.received += 1
+        if self.on_raw is not None:
+            self.on_raw(now, topic, payload)
+        if self.impairment is not None and self.impairment.active:
+            due = self.impairment.schedule(now)
+            if due is None:
+                return
+            if due > now:
+                self._delayed.push(due, (due, topic, payload))
+                with self._cv:
+                    self._cv.notify_all()
+                return
+        with self._cv:
+            self._ready.append((now, topic, payload))
+            self._cv.notify_all()
+
+    def poll(self) -> list[Received]:
+        with self._cv:
+            out = list(self._ready)
+            self._ready.clear()
+        delayed = self._delayed.pop_due(time.time())
+        if delayed:
+            out.extend(delayed)
+        return out
+
+    def wait(self, timeout_s: float) -> None:
+        """Block until a message is ready, a delayed one falls due, or ``timeout_s`` passes."""
+        nd = self._delayed.next_due()
+        if nd is not None:
+            timeout_s = min(timeout_s, max(0.0, nd - time.time()))
+        with self._cv:
+            if not self._ready and timeout_s > 0:
+                self._cv.wait(timeout_s)
+
+    def close(self) -> None:
+        self.client.stop()
+
+
+# ------------------------------------------------------------------------------------- neighbour table
+
+
+@dataclass
+class NeighbourView:
+    """What the control law may use at one instant. Arrays over the table's neighbours, ``(J,)``/``(J, 3)``."""
+
+    ids: np.ndarray
+    pos: np.ndarray  # extrapolated by velocity for the age (NaN where never heard)
+    vel: np.ndarray
+    age: np.ndarray  # s (inf where never heard)
+    fresh: np.ndarray  # bool: age <= max_age
+
+    def select(self, ids: Sequence[int]) -> np.ndarray:
+        """Row indices of ``ids`` in this view."""
+        index = {int(j): k for k, j in enumerate(self.ids)}
+        return np.array([index[int(j)] for j in ids], dtype=np.intp)
+
+
+def renormalize_weights(w: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+    """Consensus weights without the stale neighbours, scaled so the in-degree ``Σ w`` is unchanged.
+    All stale: all zero (the agent follows the target through its pinning term alone)."""
+    w = np.asarray(w, dtype=float)
+    out = np.where(fresh, w, 0.0)
+    s = out.sum()
+    if s > 0:
+        out *= w.sum() / s
+    return out
+
+
+@dataclass
+class _Entry:
+    seq: int = -1
+    t_valid: float = -np.inf
+    t_recv: float = -np.inf
+    pos: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    mode: int = 0
+
+
+class NeighbourTable:
+    """Newest accepted state per neighbour; see the module docstring.
+
+    ``update`` keeps a state only when it is newer (sequence number, then validity time) than the one
+    held. ``view(now)`` ages every entry against ``now`` (the time the control law is evaluated for),
+    extrapolates ``p + v * age`` and flags freshness; a change of freshness appends
+    ``(now, neighbour, "left" | "rejoined", age)`` to ``events`` (and calls ``on_event``).
+    """
+
+    def __init__(self, ids: Iterable[int], max_age_s: float = 0.25, on_event: Callable | None = None,
+                 extrapolate: bool = True):
+        self.ids = np.array(sorted(int(i) for i in ids), dtype=np.intp)
+        self.max_age_s = float(max_age_s)
+        self.on_event = on_event
+        self.extrapolate = extrapolate
+        self._e: dict[int, _Entry] = {int(i): _Entry() for i in self.ids}
+        self._fresh: dict[int, bool] = {int(i): False for i in self.ids}
+        self._heard: set[int] = set()
+        self._left: set[int] = set()
+        self.events: list[tuple[float, int, str, float]] = []
+        self.updates = 0
+        self.older_ignored = 0
+
+    def __contains__(self, j: int) -> bool:
+        return int(j) in self._e
+
+    def update(self, sender: int, seq: int, t_valid: float, pos, vel, mode: int = 0, t_recv: float | None = None) -> bool:
+        e = self._e.get(int(sender))
+        if e is None:
+            return False
+        if (seq, t_valid) <= (e.seq, e.t_valid) and not (t_valid > e.t_valid + 1.0):
+            self.older_ignored += 1
+            return False
+        e.seq, e.t_valid, e.t_recv, e.mode = int(seq), float(t_valid), float(t_valid if t_recv is None else t_recv), int(mode)
+        e.pos = np.asarray(pos, dtype=float).copy()
+        e.vel = np.asarray(vel, dtype=float).copy()
+        self._heard.add(int(sender))
+        self.updates += 1
+        return True
+
+    def last_valid_time(self) -> float:
+        """Validity time of the newest state of any neighbour (``-inf`` if none)."""
+        return max((e.t_valid for e in self._e.values()), default=-np.inf)
+
+    def view(self, now: float) -> NeighbourView:
+        J = len(self.ids)
+        pos = np.full((J, 3), np.nan)
+        vel = np.zeros((J, 3))
+        age = np.full(J, np.inf)
+        for k, j in enumerate(self.ids):
+            e = self._e[int(j)]
+            if e.seq < 0:
+                continue
+            a = now - e.t_valid
+            age[k] = a
+            vel[k] = e.vel
+            pos[k] = e.pos + e.vel * a if self.extrapolate else e.pos
+        fresh = age <= self.max_age_s + 1e-9
+        for k, j in enumerate(self.ids):
+            j = int(j)
+            f = bool(fresh[k])
+            if f != self._fresh[j]:
+                self._fresh[j] = f
+                if f:
+                    what = "rejoined" if j in self._left else "joined"
+                else:
+                    what = "left"
+                    self._left.add(j)
+                ev = (float(now), j, what, float(age[k]))
+                self.events.append(ev)
+                if self.on_event is not None:
+                    self.on_event(*ev)
+        return NeighbourView(self.ids.copy(), pos, vel, age, fresh)

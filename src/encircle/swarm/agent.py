@@ -1,0 +1,731 @@
+"""One quadrotor of the swarm as its own program (issue 5, item 3).
+
+An ``Agent`` has its own vehicle model (software in the loop, N = 1) and, every control period (20 Hz):
+
+1. measures its own state (``sim.noise.OwnStateSensor``, N = 1) and publishes it (STATE, seq = period k);
+2. takes in what the transport delivered (validated by ``comms.validate.MessageValidator``): neighbour
+   states into its ``NeighbourTable`` (converted to NED with pymap3d about the ground station's origin),
+   ground-station heartbeats, commands (acknowledged), target estimates;
+3. evaluates *the simulator's functions* with M = 1: ``control.law.nominal_command`` (the consensus edges
+   are its in-edges of ``Mission.edges`` with the received neighbour states, stale ones removed and the
+   weights renormalized) -> ``Mission.avoidance.edges`` (every fresh neighbour it receives) ->
+   ``control.law.finalize``; slots come from ``sim.runner.SlotBook`` on the scenario, so every agent
+   computes the same assignment (at t = 0 from the scenario's start positions);
+4. advances its vehicle model by one period.
+
+Timing. *Free-running*: period k starts at wall time ``t0 + kT``; the state is stamped with that time; the
+agent waits ``gather_s`` (10 ms) for the neighbours' period-k states, then evaluates the law for
+``t0 + kT`` (a neighbour whose newest state is older is extrapolated by its velocity for its age).
+*Lockstep*: period k is evaluated only when every neighbour's period-k state (sequence number k) has
+arrived (a barrier keyed by sequence number; the state is re-sent every 0.2 s while waiting); with zero
+delay and loss this reproduces ``sim.runner.simulate`` (same functions, same numbers).
+
+Failsafes (defaults): every neighbour *and* the ground station silent for 0.5 s -> hold position (until
+anything is heard again); ground station silent 10 s -> land; geofence breach (horizontal radius about the
+origin or altitude) -> return to the start point. Commands: LOCK (resume tracking, optionally another
+target), LAND, RETURN, FORMATION (circle/arc_behind/line_behind with parameters) for its group; each is
+acknowledged (ACCEPTED / REJECTED) on ``ack/<id>``, a repeated command id is acknowledged again, not re-run.
+
+Status: a retained STATUS (ONLINE, mode) with a message expiry of 10 s on every mode change and every 1 s;
+the last will is a retained STATUS OFFLINE (expiry 60 s).
+
+Ids on the wire: agent k of the scenario (0-based, scenario order) is wire id k; group k is group id k.
+The ground station's heartbeat is a STATUS from the reserved id ``GS_HEARTBEAT_ID`` (65534).
+
+Targets: by default (``targets="oracle"``) every agent evaluates the scenario's target trajectory, as the
+core simulator does (true target states); ``targets="messages"`` uses the newest TARGET estimate received
+from the reconnaissance agents (extrapolated by its velocity), which publish the true target states.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from encircle.comms.messages import (
+    GROUND_STATION_ID,
+    MAX_AGENT_ID,
+    AckMessage,
+    AckStatus,
+    CommandKind,
+    CommandMessage,
+    LinkStatus,
+    Mode,
+    MsgType,
+    SequenceCounter,
+    StateMessage,
+    StatusMessage,
+    TargetEstimateMessage,
+    ack_topic,
+    command_topic,
+    encode,
+    state_topic,
+    status_topic,
+    target_topic,
+)
+from encircle.comms.messages import AddressKind
+from encircle.comms.transport import NeighbourTable, NeighbourView, renormalize_weights
+from encircle.comms.validate import MessageValidator
+from encircle.config.scenario import ArcBehindFormation, CircleFormation, LineBehindFormation, Scenario
+from encircle.control.law import ConsensusEdges, finalize, nominal_command
+from encircle.dynamics.base import SwarmState
+from encircle.geodesy import GeodeticOrigin
+from encircle.sim.mission import Mission, build_mission, formation_offsets, make_vehicle
+from encircle.sim.noise import OwnStateSensor
+from encircle.sim.runner import SlotBook, law_config
+
+#: Default geodetic origin of the local NED frame (the ground station): Tianjin, where the paper's flights
+#: were made. Scenario independent; every agent and the ground station must use the same one.
+DEFAULT_ORIGIN = GeodeticOrigin(39.0, 117.0, 0.0)
+#: Reserved sender id of the ground station's heartbeat (a STATUS on status/65534).
+GS_HEARTBEAT_ID = MAX_AGENT_ID
+
+MODE_NAMES = {int(m): m.name for m in Mode}
+
+
+@dataclass
+class AgentOptions:
+    swarm: str = "encircle"
+    lockstep: bool = False
+    origin: GeodeticOrigin = DEFAULT_ORIGIN
+    stale_s: float = 0.25  # a neighbour older than this leaves consensus and avoidance
+    extrapolate: bool = True
+    hold_after_s: float = 0.5  # all neighbours and the ground station silent -> hold position
+    land_after_s: float = 10.0  # ground station silent -> land
+    geofence_radius_m: float = 500.0  # horizontal, about the origin
+    geofence_max_alt_m: float = 60.0
+    return_speed_mps: float = 2.0
+    land_speed_mps: float = 0.5
+    gather_s: float = 0.010  # free-running: wait this long for the neighbours' states of the period
+    resend_s: float = 0.2  # lockstep: re-send the own state while waiting this long
+    lockstep_timeout_s: float = 20.0
+    avoid_scope: str = "swarm"  # swarm: every other agent's topic; group: group members + consensus in-neighbours
+    targets: str = "oracle"  # oracle | messages
+    status_period_s: float = 1.0
+    status_expiry_s: int = 10
+    will_expiry_s: int = 60
+    max_state_age_s: float = 1.0  # validator: older messages are rejected as stale
+    seed_offset: int = 1000
+
+
+def agent_neighbours(m: Mission, i: int, scope: str = "swarm") -> list[int]:
+    """The agents whose state topics agent i subscribes to (its consensus in-neighbours + avoidance set)."""
+    cons = set(int(j) for j in m.edges.src[m.edges.recv == i])
+    if scope == "swarm":
+        others = set(range(m.n)) - {i}
+    elif scope == "group":
+        g = m.group_of[i]
+        others = set(int(j) for j in m.groups[g].members) - {i} if g >= 0 else set()
+    else:
+        raise ValueError(f"unknown avoid scope {scope!r} (swarm | group)")
+    return sorted(cons | others)
+
+
+class LockstepBarrier:
+    """Period-k states of every neighbour, keyed by sequence number."""
+
+    def __init__(self, ids):
+        self.ids = [int(j) for j in ids]
+        self._s: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {j: {} for j in self.ids}
+
+    def add(self, j: int, seq: int, pos, vel) -> None:
+        d = self._s.get(int(j))
+        if d is not None:
+            d[int(seq)] = (np.asarray(pos, float), np.asarray(vel, float))
+
+    def missing(self, k: int) -> list[int]:
+        return [j for j in self.ids if k not in self._s[j]]
+
+    def view(self, k: int) -> NeighbourView:
+        J = len(self.ids)
+        pos, vel = np.zeros((J, 3)), np.zeros((J, 3))
+        for r, j in enumerate(self.ids):
+            pos[r], vel[r] = self._s[j][k]
+            for s in [s for s in self._s[j] if s < k]:
+                del self._s[j][s]
+        return NeighbourView(np.array(self.ids, dtype=np.intp), pos, vel, np.zeros(J), np.ones(J, dtype=bool))
+
+
+@dataclass
+class AgentLog:
+    t: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    euler: np.ndarray
+    cmd: np.ndarray
+    limited: np.ndarray
+    mode: np.ndarray
+    n_fresh: np.ndarray
+    max_age: np.ndarray  # largest age of a neighbour state that entered the law this period (s)
+    ctl_time: np.ndarray
+    wall: np.ndarray  # wall/bus clock at the control evaluation
+    max_attitude_step: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+
+class Agent:
+    def __init__(self, scn: Scenario, index: int, transport, options: AgentOptions | None = None,
+                 mission: Mission | None = None):
+        self.scn = scn
+        self.opt = options or AgentOptions()
+        self.m = mission or build_mission(scn)
+        m = self.m
+        self.i = i = int(index)
+        if not 0 <= i < m.n:
+            raise ValueError(f"agent index {i} out of range (scenario has {m.n} agents)")
+        self.name = m.ids[i]
+        self.tr = transport
+        self.clock = transport.clock
+        self.T = scn.control.period_s
+        self.K = int(round(scn.duration_s / self.T))
+        self.cfg = law_config(scn, m)
+        self.vehicle = make_vehicle(scn)
+        if hasattr(self.vehicle, "reset"):
+            self.vehicle.reset()
+        self.state = SwarmState.at_rest(m.start_pos[i : i + 1], m.yaw[i : i + 1])
+        self.sensor = OwnStateSensor(scn.noise, 1, np.random.default_rng(scn.seed + self.opt.seed_offset * (i + 1)), self.T)
+        self.book = SlotBook(m)
+        self.origin = self.opt.origin
+        self._o = (self.origin.lat0_deg, self.origin.lon0_deg, self.origin.alt0_m)
+        self.group = int(m.group_of[i])
+        # neighbours and consensus in-edges
+        self.nbrs = agent_neighbours(m, i, self.opt.avoid_scope)
+        sel = m.edges.recv == i
+        self.in_src = m.edges.src[sel].astype(np.intp)
+        self.in_w = m.edges.w[sel].astype(float)
+        self.events: list[dict] = []
+        self.table = NeighbourTable(self.nbrs, self.opt.stale_s, on_event=self._nb_event, extrapolate=self.opt.extrapolate)
+        self.barrier = LockstepBarrier(self.nbrs) if self.opt.lockstep else None
+        self.recon_ids = [int(j) for j in np.nonzero(~m.hunter)[0]]
+        self.validator = MessageValidator(
+            self.opt.swarm, max_speed_mps=1.5 * scn.vehicle.max_speed_mps, origin=self._o,
+            max_range_m=max(2 * self.opt.geofence_radius_m, 1000.0),
+            max_age_s={MsgType.STATE: self.opt.max_state_age_s, MsgType.TARGET: self.opt.max_state_age_s,
+                       MsgType.STATUS: 2.0, MsgType.COMMAND: 10.0, MsgType.ACK: 10.0},
+            clock=self.clock,
+        )
+        self.seq_state, self.seq_status, self.seq_ack, self.seq_target = (SequenceCounter() for _ in range(4))
+        # modes and failsafes
+        self.mode = Mode.TRACKING if m.hunter[i] else Mode.HOVER
+        self.reason = "start"
+        self.hold_point = m.start_pos[i].copy()
+        self.hold_z = float(m.z_ref[i])
+        self.land_z = float(m.z_ref[i])
+        self.target_override: int | None = None
+        self.formation_override = None
+        self.commands: dict[int, AckStatus] = {}
+        self.targets_rx: dict[int, TargetEstimateMessage] = {}
+        self.t0: float | None = None
+        self.last_nb = -math.inf
+        self.last_gs = -math.inf
+        self._last_status = -math.inf
+        self.overruns = 0
+        self.resends = 0
+        self.alive = True
+        self.k = 0
+        self._subscribe()
+        K, n3 = self.K, (self.K, 3)
+        self.log = AgentLog(t=np.zeros(K), pos=np.zeros(n3), vel=np.zeros(n3), euler=np.zeros(n3), cmd=np.zeros(n3),
+                            limited=np.zeros(K, np.int8), mode=np.zeros(K, np.int8), n_fresh=np.zeros(K, np.int16),
+                            max_age=np.full(K, np.nan), ctl_time=np.zeros(K), wall=np.zeros(K))
+
+    # ------------------------------------------------------------------------------------------ wiring
+
+    @property
+    def wire_id(self) -> int:
+        return self.i
+
+    def _subscribe(self) -> None:
+        s, i = self.opt.swarm, self.i
+        for j in self.nbrs:
+            self.tr.subscribe(state_topic(s, j))
+        self.tr.subscribe(status_topic(s, GS_HEARTBEAT_ID))
+        self.tr.subscribe(command_topic(s, AddressKind.AGENT, i), qos=1)
+        self.tr.subscribe(command_topic(s, AddressKind.ALL), qos=1)
+        if self.group >= 0:
+            self.tr.subscribe(command_topic(s, AddressKind.GROUP, self.group), qos=1)
+        if self.opt.targets == "messages":
+            for r in self.recon_ids:
+                if r != i:
+                    self.tr.subscribe(target_topic(s, r))
+
+    def will(self) -> tuple[str, bytes, int, bool, int]:
+        """Last will: retained STATUS OFFLINE (seq = max, so it is newer than every status before it)."""
+        msg = StatusMessage(self.i, 0xFFFFFFFF, self.clock(), LinkStatus.OFFLINE, Mode.EMERGENCY)
+        return status_topic(self.opt.swarm, self.i), encode(msg), 1, True, self.opt.will_expiry_s
+
+    def _event(self, what: str, **kw) -> None:
+        t = None if self.t0 is None else (self.clock() - self.t0)
+        self.events.append({"t": t, "k": self.k, "event": what, **kw})
+
+    def _nb_event(self, now, j, what, age) -> None:
+        if self.t0 is not None:
+            self.events.append({"t": now - self.t0, "k": self.k, "event": f"neighbour_{what}", "neighbour": int(j),
+                                "age_s": None if not math.isfinite(age) else round(age, 4)})
+
+    def publish_status(self, force: bool = False) -> None:
+        now = self.clock()
+        if not force and now - self._last_status < self.opt.status_period_s:
+            return
+        self._last_status = now
+        msg = StatusMessage(self.i, self.seq_status.next(), now, LinkStatus.ONLINE, self.mode)
+        self.tr.publish(status_topic(self.opt.swarm, self.i), encode(msg), qos=1, retain=True,
+                        expiry_s=self.opt.status_expiry_s)
+
+    def set_mode(self, mode: Mode, reason: str) -> None:
+        if mode != self.mode or reason != self.reason:
+            self._event("mode", mode=mode.name, reason=reason, previous=self.mode.name)
+            self.mode, self.reason = mode, reason
+            self.publish_status(force=True)
+
+    # ------------------------------------------------------------------------------------------ inbox
+
+    def process(self) -> int:
+        n = 0
+        for t_recv, topic, payload in self.tr.poll():
+            n += 1
+            res = self.validator.validate(topic, payload)
+            if not res.ok:
+                continue
+            msg = res.message
+            if isinstance(msg, StateMessage):
+                self._on_state(msg, t_recv)
+            elif isinstance(msg, StatusMessage):
+                if msg.agent_id == GS_HEARTBEAT_ID:
+                    self.last_gs = self.clock()
+            elif isinstance(msg, CommandMessage):
+                self.last_gs = self.clock()
+                self._on_command(msg)
+            elif isinstance(msg, TargetEstimateMessage):
+                old = self.targets_rx.get(msg.target_id)
+                if old is None or msg.timestamp > old.timestamp:
+                    self.targets_rx[msg.target_id] = msg
+        return n
+
+    def _on_state(self, msg: StateMessage, t_recv: float) -> None:
+        j = msg.agent_id
+        if j not in self.table:
+            return
+        p = msg.position_ned(self._o)
+        v = msg.velocity_ned()
+        if self.barrier is not None:
+            self.barrier.add(j, msg.seq, p, v)
+            self.last_nb = self.clock()
+            return
+        if self.table.update(j, msg.seq, msg.timestamp, p, v, int(msg.mode), t_recv):
+            self.last_nb = self.clock()
+
+    def _ack(self, cid: int, status: AckStatus) -> None:
+        msg = AckMessage(self.i, cid, status, self.seq_ack.next(), self.clock())
+        self.tr.publish(ack_topic(self.opt.swarm, self.i), encode(msg), qos=1)
+
+    def _on_command(self, c: CommandMessage) -> None:
+        if not c.addresses(self.i, self.group if self.group >= 0 else None):
+            return
+        if c.command_id in self.commands:  # a retry: acknowledge again, do not run again
+            self._ack(c.command_id, self.commands[c.command_id])
+            return
+        status = self.apply_command(c)
+        self.commands[c.command_id] = status
+        self._event("command", kind=c.kind.name, command_id=c.command_id, status=status.name)
+        self._ack(c.command_id, status)
+
+    def apply_command(self, c: CommandMessage) -> AckStatus:
+        m, i = self.m, self.i
+        p = self.state.pos[0]
+        if c.kind == CommandKind.LAND:
+            if self.mode not in (Mode.LANDING, Mode.LANDED):
+                self.hold_point = p.copy()
+                self.land_z = float(p[2])
+                self.set_mode(Mode.LANDING, "command")
+            return AckStatus.ACCEPTED
+        if c.kind == CommandKind.RETURN:
+            if self.mode in (Mode.LANDING, Mode.LANDED):
+                return AckStatus.REJECTED
+            self.set_mode(Mode.RETURNING, "command")
+            return AckStatus.ACCEPTED
+        if c.kind == CommandKind.LOCK:
+            if not 0 <= c.target_id < len(m.targets) or self.mode == Mode.LANDED:
+                return AckStatus.REJECTED
+            self.target_override = int(c.target_id)
+            if self.mode in (Mode.LANDING,):
+                return AckStatus.REJECTED
+            self.set_mode(Mode.TRACKING if m.hunter[i] else Mode.HOVER, "command")
+            return AckStatus.ACCEPTED
+        if c.kind == CommandKind.FORMATION:
+            if self.group < 0 or c.formation is None:
+                return AckStatus.REJECTED
+            try:
+                self.formation_override = _formation_from_spec(c.formation)
+            except (ValueError, TypeError):
+                return AckStatus.REJECTED
+            return AckStatus.ACCEPTED
+        return AckStatus.REJECTED
+
+    # ------------------------------------------------------------------------------------------ targets
+
+    def _target_states(self, t: float):
+        tstates = [tr.state(t) for tr in self.m.targets]
+        if self.opt.targets == "messages" and self.t0 is not None:
+            now = self.t0 + t
+            out = []
+            for ti, s in enumerate(tstates):
+                est = self.targets_rx.get(ti)
+                if est is None:
+                    out.append(s)
+                    continue
+                age = max(0.0, now - est.timestamp)
+                pv = np.array(est.v_ned)
+                out.append((np.array(est.p_ned) + pv * age, pv, np.zeros(3)))
+            return out
+        return tstates
+
+    def publish_targets(self, t: float, ts: float) -> None:
+        """Reconnaissance agents publish what they know of every target (the true states here)."""
+        if self.m.hunter[self.i] or self.opt.targets != "messages":
+            return
+        for ti, tr in enumerate(self.m.targets):
+            p, v, _ = tr.state(t)
+            msg = TargetEstimateMessage(self.i, ti, self.seq_target.next(), ts, tuple(map(float, p)), tuple(map(float, v)))
+            self.tr.publish(target_topic(self.opt.swarm, self.i), encode(msg))
+
+    # ------------------------------------------------------------------------------------------ period
+
+    def start(self, t0: float) -> None:
+        self.t0 = float(t0)
+        now = self.clock()
+        self.last_nb = self.last_gs = now  # the silence timers start now
+        self.publish_status(force=True)
+
+    def begin_period(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Measure and publish the own state of period k; returns the measurement (p, v)."""
+        self.k = k
+        T = self.T
+        t = k * T
+        p, v, _ = self.sensor.measure(self.state.pos, self.state.vel, self.state.euler)
+        self._meas = (p[0].copy(), v[0].copy())
+        ts = self.clock() if self.opt.lockstep else self.t0 + t
+        msg = StateMessage.from_ned(self.i, k, ts, p[0], v[0], self._o, self.mode)
+        self._state_payload = encode(msg)
+        self.tr.publish(state_topic(self.opt.swarm, self.i), self._state_payload)
+        self.publish_targets(t, ts)
+        return self._meas
+
+    def resend_state(self) -> None:
+        self.resends += 1
+        self.tr.publish(state_topic(self.opt.swarm, self.i), self._state_payload)
+
+    def _failsafes(self, now: float) -> None:
+        if self.mode in (Mode.LANDING, Mode.LANDED):
+            return
+        p = self.state.pos[0]
+        gs_silent = now - self.last_gs
+        if gs_silent > self.opt.land_after_s:
+            self.hold_point, self.land_z = p.copy(), float(p[2])
+            self.set_mode(Mode.LANDING, "ground_station_silent")
+            return
+        if self.mode != Mode.RETURNING:
+            r = math.hypot(p[0], p[1])
+            if r > self.opt.geofence_radius_m or -p[2] > self.opt.geofence_max_alt_m:
+                self._event("geofence_breach", r_m=round(r, 2), alt_m=round(-p[2], 2))
+                self.set_mode(Mode.RETURNING, "geofence")
+                return
+        if self.mode == Mode.RETURNING:
+            return
+        silent = (now - self.last_nb > self.opt.hold_after_s or not self.nbrs) and gs_silent > self.opt.hold_after_s
+        if silent and self.reason != "comms_silent":
+            self.hold_point, self.hold_z = p.copy(), float(p[2])
+            self.set_mode(Mode.HOVER, "comms_silent")
+        elif not silent and self.reason == "comms_silent":
+            self.set_mode(Mode.TRACKING if self.m.hunter[self.i] else Mode.HOVER, "comms_back")
+
+    def control(self, k: int, view: NeighbourView) -> None:
+        """Evaluate the law for period k on ``view`` and advance the vehicle by one period."""
+        m, i, T, cfg = self.m, self.i, self.T, self.cfg
+        t = k * T
+        now = self.clock()
+        if not self.opt.lockstep:
+            self._failsafes(now)
+        p, v = self._meas
+        P, V = p[None], v[None]
+        c0 = time.perf_counter()
+        tstates = self._target_states(t)
+        if self.book.phase_at(t) != self.book.phase:
+            pos_assign = m.start_pos.copy() if self.book.phase < 0 else self._all_positions(view, p)
+        else:
+            pos_assign = m.start_pos
+        rp, rv, ra = self.book.offsets(t, tstates, pos_assign)
+        if self.formation_override is not None and self.group >= 0:
+            self._apply_formation_override(t, rp, rv, ra)
+        v_cap = self.scn.phases[self.book.phase].speed_cap_mps
+        fresh = view.fresh
+        mode = self.mode
+        limited = 0
+        if mode == Mode.LANDED:
+            sp = None
+        else:
+            ti = self.target_override if self.target_override is not None else max(int(m.target_of[i]), 0)
+            chi_p, chi_v, chi_a = (np.asarray(x, float)[None] for x in tstates[ti])
+            hunter = m.hunter[i : i + 1].copy()
+            z_ref = m.z_ref[i : i + 1].copy()
+            hold = m.start_pos[i : i + 1].copy()
+            if mode == Mode.TRACKING or (mode == Mode.HOVER and self.reason != "comms_silent" and not m.hunter[i]):
+                rows = view.select(self.in_src) if len(self.in_src) else np.zeros(0, np.intp)
+                f_in = fresh[rows]
+                w = renormalize_weights(self.in_w, f_in)[f_in]
+                src = self.in_src[f_in]
+                rows = rows[f_in]
+            else:
+                hunter[:] = False
+                src, w, rows = self.in_src[:0], self.in_w[:0], np.zeros(0, np.intp)
+                if mode == Mode.HOVER:  # comms-silent hold
+                    hold[0], z_ref[0] = self.hold_point, self.hold_z
+                elif mode == Mode.RETURNING:
+                    v_cap = self.opt.return_speed_mps if v_cap is None else min(v_cap, self.opt.return_speed_mps)
+                elif mode == Mode.LANDING:
+                    self.land_z = min(0.0, self.land_z + self.opt.land_speed_mps * T)
+                    hold[0], z_ref[0] = self.hold_point, self.land_z
+            E = len(src)
+            edges = ConsensusEdges(np.zeros(E, np.intp), w, view.pos[rows], view.vel[rows], rp[src], rv[src])
+            u_nom = nominal_command(cfg, P, V, z_ref, hunter, m.kp[i : i + 1], m.kv[i : i + 1], m.pin[i : i + 1],
+                                    rp[i : i + 1], rv[i : i + 1], ra[i : i + 1], chi_p, chi_v, chi_a, edges, hold)
+            av = np.nonzero(fresh)[0]
+            u = m.avoidance.edges(u_nom, P, V, np.zeros(len(av), np.intp), view.pos[av], view.vel[av])
+            sp, capped = finalize(cfg, u, V, m.yaw[i : i + 1], v_cap)
+            limited = int(sp.limited[0]) + 8 * int(capped[0])
+            if len(av):
+                self.log.max_age[k] = float(view.age[av].max())
+        ctl = time.perf_counter() - c0
+        L = self.log
+        L.t[k], L.pos[k], L.vel[k], L.euler[k] = t, self.state.pos[0], self.state.vel[0], self.state.euler[0]
+        L.cmd[k] = 0.0 if sp is None else sp.accel[0]
+        L.limited[k], L.mode[k], L.n_fresh[k], L.ctl_time[k], L.wall[k] = limited, int(mode), int(fresh.sum()), ctl, now
+        if sp is None:  # landed: on the ground, at rest
+            return
+        self.state, info = self.vehicle.step(self.state, sp, T)
+        L.max_attitude_step = np.maximum(L.max_attitude_step, info.max_attitude_step)
+        if mode == Mode.LANDING and self.state.pos[0, 2] > -0.05:
+            pos = self.state.pos.copy()
+            pos[0, 2] = 0.0
+            self.state = SwarmState(pos, np.zeros((1, 3)), self.state.euler, np.zeros((1, 3)))
+            self.set_mode(Mode.LANDED, "touchdown")
+
+    def _all_positions(self, view: NeighbourView, p: np.ndarray) -> np.ndarray:
+        pos = self.m.start_pos.copy()
+        ok = np.isfinite(view.pos).all(axis=1)
+        pos[view.ids[ok]] = view.pos[ok]
+        pos[self.i] = p
+        return pos
+
+    def _apply_formation_override(self, t, rp, rv, ra) -> None:
+        g = self.m.groups[self.group]
+        psi = self.book.last_heading[g.target]
+        _, psi_dot = self.m.targets[g.target].heading(t, psi)
+        off = formation_offsets(self.formation_override, len(g.members), t, psi, psi_dot)
+        sel = self.book.perm[self.group]
+        rp[g.members], rv[g.members], ra[g.members] = off.p[sel], off.v[sel], off.a[sel]
+
+    def kill(self) -> None:
+        """In process: the agent's process dies (its endpoint sends the last will)."""
+        self.alive = False
+        self._event("killed")
+        if hasattr(self.tr, "kill"):
+            self.tr.kill()
+
+    # ------------------------------------------------------------------------------------------ loops
+
+    def run_free(self, stop=lambda: False) -> None:
+        """Free-running at the control rate on the wall clock, from ``self.t0``."""
+        T, o = self.T, self.opt
+        for k in range(self.K):
+            if stop():
+                break
+            ref = self.t0 + k * T
+            now = self.clock()
+            if now < ref:
+                time.sleep(ref - now)
+            elif now > ref + T:
+                self.overruns += 1
+            self.process()
+            self.begin_period(k)
+            deadline = ref + o.gather_s
+            while (now := self.clock()) < deadline:
+                self.tr.wait(deadline - now)
+                self.process()
+            self.process()
+            self.control(k, self.table.view(ref))
+            self.publish_status()
+
+    def run_lockstep(self, stop=lambda: False) -> None:
+        """Period k only after every neighbour's period-k state has arrived."""
+        o = self.opt
+        for k in range(self.K):
+            if stop():
+                break
+            self.process()
+            self.begin_period(k)
+            t_wait = self.clock()
+            last_send = t_wait
+            while True:
+                self.process()
+                missing = self.barrier.missing(k)
+                if not missing:
+                    break
+                now = self.clock()
+                if now - last_send > o.resend_s:
+                    self.resend_state()
+                    last_send = now
+                if now - t_wait > o.lockstep_timeout_s:
+                    raise TimeoutError(f"agent {self.i}: lockstep period {k}: no state from {missing} "
+                                       f"in {o.lockstep_timeout_s} s")
+                self.tr.wait(0.05)
+            self.control(k, self.barrier.view(k))
+            self.publish_status()
+
+    # ------------------------------------------------------------------------------------------ output
+
+    def summary(self) -> dict:
+        return {
+            "agent": self.name, "index": self.i, "neighbours": self.nbrs, "final_mode": self.mode.name,
+            "overruns": self.overruns, "resends": self.resends, "accepted": self.validator.accepted,
+            "rejected": {r.value: n for r, n in self.validator.rejections.items()},
+            "max_used_age_s": float(np.nanmax(self.log.max_age)) if np.isfinite(self.log.max_age).any() else None,
+            "events": self.events, "neighbour_events": [list(e) for e in self.table.events],
+            "options": {k: (v if not isinstance(v, GeodeticOrigin) else asdict(v)) for k, v in asdict(self.opt).items()},
+        }
+
+    def save(self, folder: str | Path) -> Path:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        L = self.log
+        np.savez(folder / f"agent-{self.i}.npz", t=L.t, pos=L.pos, vel=L.vel, euler=L.euler, cmd=L.cmd, limited=L.limited,
+                 mode=L.mode, n_fresh=L.n_fresh, max_age=L.max_age, ctl_time=L.ctl_time, wall=L.wall,
+                 max_attitude_step=L.max_attitude_step, k_done=np.array(self.k + 1))
+        p = folder / f"agent-{self.i}.json"
+        p.write_text(json.dumps(self.summary(), indent=1, default=_json_default))
+        return p
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _formation_from_spec(spec):
+    """A FORMATION command's payload -> a scenario formation (circle | arc_behind | line_behind)."""
+    cls = {"circle": CircleFormation, "arc_behind": ArcBehindFormation, "line_behind": LineBehindFormation}.get(spec.name)
+    if cls is None:
+        raise ValueError(f"unknown formation {spec.name!r}")
+    return cls(type=spec.name, **dict(spec.params))
+
+
+__all__ = ["Agent", "AgentOptions", "AgentLog", "DEFAULT_ORIGIN", "GS_HEARTBEAT_ID", "LockstepBarrier",
+           "agent_neighbours", "GROUND_STATION_ID"]
+
+
+# ------------------------------------------------------------------------------------------ process main
+
+
+def parse_broker_url(url: str) -> tuple[str, int, bool]:
+    """``mqtt://host:port`` / ``mqtts://host:port`` (TLS) / ``host:port`` -> (host, port, tls)."""
+    tls = url.startswith("mqtts://")
+    rest = url.split("://", 1)[1] if "://" in url else url
+    host, _, port = rest.rpartition(":")
+    if not host:
+        host, port = rest, ("8883" if tls else "1883")
+    return host, int(port), tls
+
+
+def wait_start(start_file: str | None, t0: float | None, timeout_s: float = 120.0) -> float:
+    """Mission start time: from ``t0``, or the JSON ``{"t0": ...}`` the launcher writes into ``start_file``."""
+    if t0 is not None:
+        return float(t0)
+    if start_file is None:
+        return time.time()
+    p = Path(start_file)
+    end = time.time() + timeout_s
+    while not p.exists():
+        if time.time() > end:
+            raise TimeoutError(f"no start signal in {start_file} after {timeout_s} s")
+        time.sleep(0.02)
+    return float(json.loads(p.read_text())["t0"])
+
+
+def touch(path: str | None) -> None:
+    if path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(".tmp")
+        tmp.write_text(str(time.time()))
+        tmp.rename(p)
+
+
+def load_credentials(path: str | None, user: str) -> str | None:
+    if not path:
+        return None
+    creds = json.loads(Path(path).read_text())
+    if user not in creds:
+        raise KeyError(f"{path}: no credentials for {user!r}")
+    return creds[user]
+
+
+def agent_main(scenario: str, index: int, broker: str = "mqtt://127.0.0.1:1883", *, overrides: dict | None = None,
+               credentials: str | None = None, ca_cert: str | None = None, start_file: str | None = None,
+               t0: float | None = None, log_dir: str | None = None, ready_file: str | None = None,
+               loss: float = 0.0, delay_s: float = 0.0, jitter_s: float = 0.0, fault_seed: int = 0,
+               options: AgentOptions | None = None) -> int:
+    """``encircle agent``: one agent over MQTT until the end of the scenario (or SIGTERM / Ctrl-C)."""
+    import signal
+
+    from encircle.comms.broker import agent_username
+    from encircle.comms.transport import MqttTransport
+    from encircle.config.scenario import load_scenario
+    from encircle.swarm.faults import LinkImpairment
+
+    opt = options or AgentOptions()
+    scn = load_scenario(scenario, overrides)
+    host, port, tls = parse_broker_url(broker)
+    user = agent_username(index)
+    password = load_credentials(credentials, user)
+    imp = LinkImpairment(loss, delay_s, jitter_s, seed=fault_seed * 100_003 + index + 1)
+    will_msg = StatusMessage(index, 0xFFFFFFFF, time.time(), LinkStatus.OFFLINE, Mode.EMERGENCY)
+    will = (status_topic(opt.swarm, index), encode(will_msg), 1, True, opt.will_expiry_s)
+    tr = MqttTransport(user, host, port, username=user if password else None, password=password,
+                       ca_cert=ca_cert if (tls or ca_cert) else None, will=will, impairment=imp if imp.active else None)
+    agent = Agent(scn, index, tr, opt)
+    stop = {"flag": False}
+
+    def _stop(signum, frame):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    tr.start()
+    try:
+        if not tr.wait_connected(30.0):
+            raise ConnectionError(f"agent {index}: no connection to {broker} in 30 s")
+        time.sleep(0.3)  # SUBACKs
+        agent.publish_status(force=True)
+        touch(ready_file)
+        agent.start(wait_start(start_file, t0))
+        try:
+            if opt.lockstep:
+                agent.run_lockstep(stop=lambda: stop["flag"])
+            else:
+                agent.run_free(stop=lambda: stop["flag"])
+        except KeyboardInterrupt:
+            pass
+        agent._event("finished")
+        return 0
+    finally:
+        if log_dir:
+            agent.save(log_dir)
+        tr.close()

@@ -1,0 +1,405 @@
+"""The ground station (issue 5, item 4). It monitors and commands; it takes no part in control.
+
+* subscribes to everything of the swarm (``encircle/<swarm>/#``; the only client that does) and records
+  every message it receives, raw, with its reception time (``replay.RecordWriter``), plus its own events;
+* monitors every agent: newest state (NED), link age (time since its last accepted message), mode and link
+  from its STATUS, rejected-message counters per reason (its own validator, attributed to the topic's
+  sender); an agent silent for ``lost_after_s`` (1 s) is flagged *lost* (event ``lost``; ``back`` when it
+  is heard again; a last will OFFLINE flags it at once);
+* publishes a heartbeat (STATUS from ``GS_HEARTBEAT_ID`` at 5 Hz) so that agents know it is alive;
+* sends commands (LOCK, LAND, RETURN, FORMATION; QoS 1) and waits for every addressed agent's ACK,
+  re-sending the same command id every ``retry_s`` (0.3 s) up to ``retries`` times.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from encircle.comms.messages import (
+    NO_TARGET,
+    AckMessage,
+    AckStatus,
+    AddressKind,
+    CommandKind,
+    CommandMessage,
+    FormationSpec,
+    LinkStatus,
+    Mode,
+    MsgType,
+    SequenceCounter,
+    StateMessage,
+    StatusMessage,
+    command_topic,
+    encode,
+    parse_topic,
+    status_topic,
+    swarm_prefix,
+)
+from encircle.comms.validate import MessageValidator
+from encircle.config.scenario import Scenario
+from encircle.geodesy import GeodeticOrigin
+from encircle.sim.mission import Mission, build_mission
+from encircle.swarm.agent import DEFAULT_ORIGIN, GS_HEARTBEAT_ID
+
+
+@dataclass
+class AgentMonitor:
+    index: int
+    name: str
+    last_msg: float = -math.inf  # clock time of its last accepted message
+    last_state_seq: int = -1
+    pos: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    mode: str = "UNKNOWN"
+    link: str = "UNKNOWN"
+    lost: bool = False
+    lost_at: float | None = None  # mission time
+    states: int = 0
+    rejected: Counter = field(default_factory=Counter)
+
+    def row(self, now: float) -> dict:
+        return {"agent": self.name, "id": self.index, "link_age_s": None if not math.isfinite(self.last_msg) else round(now - self.last_msg, 3),
+                "mode": self.mode, "link": self.link, "lost": self.lost, "states": self.states,
+                "pos_ned_m": [None if not np.isfinite(x) else round(float(x), 3) for x in self.pos],
+                "rejected": dict(self.rejected)}
+
+
+@dataclass
+class PendingCommand:
+    msg: CommandMessage
+    topic: str
+    expect: set[int]
+    acks: dict[int, str] = field(default_factory=dict)
+    attempts: int = 1
+    next_retry: float = 0.0
+    sent_at: float = 0.0
+    done_at: float | None = None
+    gave_up: bool = False
+
+
+_COMMAND_KINDS = {"lock": CommandKind.LOCK, "land": CommandKind.LAND, "return": CommandKind.RETURN,
+                  "formation": CommandKind.FORMATION}
+
+
+def parse_command(spec: str) -> dict:
+    """``"T:KIND[:ADDRESS][:target=J][:name=circle,radius_m=4]"``, e.g. ``12:land:all``, ``8:return:agent=2``,
+    ``5:lock:group=0:target=0``, ``10:formation:group=0:name=circle,radius_m=4``."""
+    parts = spec.split(":")
+    if len(parts) < 2:
+        raise ValueError(f"--command {spec!r}: expected T:KIND[:ADDRESS]")
+    out = {"t": float(parts[0]), "kind": parts[1].lower(), "address": "all", "target": NO_TARGET, "formation": None}
+    if out["kind"] not in _COMMAND_KINDS:
+        raise ValueError(f"--command {spec!r}: kind must be one of {sorted(_COMMAND_KINDS)}")
+    for p in parts[2:]:
+        if p == "all" or p.startswith("agent=") or p.startswith("group="):
+            out["address"] = p
+        elif p.startswith("target="):
+            out["target"] = int(p.split("=", 1)[1])
+        elif p.startswith("name="):
+            kv = dict(x.split("=", 1) for x in p.split(","))
+            name = kv.pop("name")
+            out["formation"] = FormationSpec(name, {k: float(v) for k, v in kv.items()})
+        else:
+            raise ValueError(f"--command {spec!r}: cannot read {p!r}")
+    return out
+
+
+class GroundStation:
+    def __init__(self, scn: Scenario, transport, *, swarm: str = "encircle", origin: GeodeticOrigin = DEFAULT_ORIGIN,
+                 record=None, lost_after_s: float = 1.0, heartbeat_hz: float = 5.0, retries: int = 5,
+                 retry_s: float = 0.3, mission: Mission | None = None):
+        self.scn = scn
+        self.m = mission or build_mission(scn)
+        self.tr = transport
+        self.clock = transport.clock
+        self.swarm = swarm
+        self.origin = origin
+        self._o = (origin.lat0_deg, origin.lon0_deg, origin.alt0_m)
+        self.record = record
+        self.lost_after_s = lost_after_s
+        self.heartbeat_period = 1.0 / heartbeat_hz
+        self.retries, self.retry_s = retries, retry_s
+        self.validator = MessageValidator(
+            swarm, max_speed_mps=1.5 * scn.vehicle.max_speed_mps, origin=self._o,
+            max_age_s={MsgType.STATE: 1.0, MsgType.TARGET: 1.0, MsgType.STATUS: 3600.0, MsgType.ACK: 10.0,
+                       MsgType.COMMAND: 10.0}, clock=self.clock)
+        self.agents = {i: AgentMonitor(i, name) for i, name in enumerate(self.m.ids)}
+        self.events: list[dict] = []
+        self.pending: dict[int, PendingCommand] = {}
+        self._cid = itertools.count(1)
+        self._seq_cmd, self._seq_hb = SequenceCounter(), SequenceCounter()
+        self._last_hb = -math.inf
+        self.t0: float | None = None
+        self.messages = 0
+        self.heartbeat_enabled = True
+        transport.subscribe(f"{swarm_prefix(swarm)}/#", qos=1)
+
+    # ------------------------------------------------------------------------------------------ helpers
+
+    def mission_time(self, now: float | None = None) -> float | None:
+        if self.t0 is None:
+            return None
+        return (self.clock() if now is None else now) - self.t0
+
+    def _event(self, what: str, **kw) -> None:
+        now = self.clock()
+        ev = {"t": self.mission_time(now), "wall": now, "event": what, **kw}
+        self.events.append(ev)
+        if self.record is not None:
+            self.record.event(now, ev)
+
+    def start(self, t0: float) -> None:
+        self.t0 = float(t0)
+        now = self.clock()
+        for a in self.agents.values():  # silence counts from the start
+            if not math.isfinite(a.last_msg):
+                a.last_msg = max(now, t0)
+        self._event("start", t0=t0)
+
+    # ------------------------------------------------------------------------------------------ inbox
+
+    def process(self) -> int:
+        n = 0
+        for t_recv, topic, payload in self.tr.poll():
+            n += 1
+            self.messages += 1
+            if self.record is not None:
+                self.record.message(t_recv, topic, payload)
+            info = parse_topic(topic)
+            res = self.validator.validate(topic, payload)
+            sender = info.sender_id if info is not None and info.msg_type != MsgType.COMMAND else None
+            if not res.ok:
+                if sender in self.agents:
+                    self.agents[sender].rejected[res.reason.value] += 1
+                continue
+            msg = res.message
+            if isinstance(msg, CommandMessage) or getattr(msg, "sender", None) == GS_HEARTBEAT_ID:
+                continue
+            a = self.agents.get(msg.sender)
+            if a is None:
+                continue
+            if isinstance(msg, StateMessage):
+                a.pos = np.array(msg.position_ned(self._o))
+                a.vel = np.array(msg.velocity_ned())
+                a.last_state_seq = msg.seq
+                a.states += 1
+                a.mode = msg.mode.name
+                self._heard(a, t_recv)
+            elif isinstance(msg, StatusMessage):
+                a.link, a.mode = msg.link.name, msg.mode.name
+                if msg.link == LinkStatus.OFFLINE:
+                    self.validator.reset_sender(MsgType.STATUS, msg.sender)
+                    self._event("will", agent=a.name, id=a.index)
+                    self._flag_lost(a, "last will")
+                elif self.clock() - msg.timestamp < 2.0:
+                    self._heard(a, t_recv)
+            elif isinstance(msg, AckMessage):
+                self._heard(a, t_recv)
+                p = self.pending.get(msg.command_id)
+                if p is not None and msg.sender not in p.acks:
+                    p.acks[msg.sender] = msg.status.name
+                    if p.expect <= set(p.acks) and p.done_at is None:
+                        p.done_at = self.clock()
+                        self._event("command_acked", command_id=msg.command_id, kind=p.msg.kind.name,
+                                    attempts=p.attempts, latency_s=round(p.done_at - p.sent_at, 4), acks=p.acks)
+        return n
+
+    def _heard(self, a: AgentMonitor, t: float) -> None:
+        a.last_msg = max(a.last_msg, t)
+        if a.lost:
+            a.lost = False
+            self._event("back", agent=a.name, id=a.index)
+
+    def _flag_lost(self, a: AgentMonitor, why: str) -> None:
+        if a.lost:
+            return
+        a.lost = True
+        a.lost_at = self.mission_time()
+        self._event("lost", agent=a.name, id=a.index, why=why,
+                    silent_s=round(self.clock() - a.last_msg, 3) if math.isfinite(a.last_msg) else None)
+
+    # ------------------------------------------------------------------------------------------ periodic
+
+    def step(self) -> None:
+        self.process()
+        now = self.clock()
+        if self.heartbeat_enabled and now - self._last_hb >= self.heartbeat_period:
+            self._last_hb = now
+            hb = StatusMessage(GS_HEARTBEAT_ID, self._seq_hb.next(), now, LinkStatus.ONLINE, Mode.IDLE)
+            self.tr.publish(status_topic(self.swarm, GS_HEARTBEAT_ID), encode(hb))
+        if self.t0 is not None and now >= self.t0:
+            for a in self.agents.values():
+                if not a.lost and now - a.last_msg > self.lost_after_s:
+                    self._flag_lost(a, "silent")
+        for cid, p in self.pending.items():
+            if p.done_at is None and not p.gave_up and now >= p.next_retry:
+                if p.attempts > self.retries:
+                    p.gave_up = True
+                    self._event("command_failed", command_id=cid, kind=p.msg.kind.name, acks=p.acks,
+                                missing=sorted(p.expect - set(p.acks)))
+                    continue
+                p.attempts += 1
+                p.next_retry = now + self.retry_s
+                self._publish_command(p, now)
+
+    def _publish_command(self, p: PendingCommand, now: float) -> None:
+        c = p.msg
+        msg = CommandMessage(c.command_id, self._seq_cmd.next(), now, c.kind, c.address_kind, c.address_id, c.target_id,
+                             c.formation)
+        self.tr.publish(p.topic, encode(msg), qos=1)
+
+    # ------------------------------------------------------------------------------------------ commands
+
+    def send(self, kind: CommandKind | str, address: str = "all", target_id: int = NO_TARGET,
+             formation: FormationSpec | None = None) -> int:
+        """Send a command (``address``: ``all``, ``agent=K``, ``group=G``); returns its command id.
+        ``step()`` re-sends it until every addressed agent has acknowledged it."""
+        if isinstance(kind, str):
+            kind = _COMMAND_KINDS[kind.lower()]
+        if address == "all":
+            ak, aid = AddressKind.ALL, 0
+            expect = {i for i, a in self.agents.items() if not a.lost}
+        elif address.startswith("agent="):
+            ak, aid = AddressKind.AGENT, int(address.split("=", 1)[1])
+            expect = {aid}
+        elif address.startswith("group="):
+            ak, aid = AddressKind.GROUP, int(address.split("=", 1)[1])
+            expect = {int(j) for j in self.m.groups[aid].members}
+        else:
+            raise ValueError(f"address {address!r}: all | agent=K | group=G")
+        if kind == CommandKind.LOCK and target_id == NO_TARGET:
+            target_id = 0
+        now = self.clock()
+        cid = next(self._cid)
+        msg = CommandMessage(cid, 0, now, kind, ak, aid, target_id, formation)
+        p = PendingCommand(msg, command_topic(self.swarm, ak, aid), expect, sent_at=now, next_retry=now + self.retry_s)
+        self.pending[cid] = p
+        self._publish_command(p, now)
+        self._event("command_sent", command_id=cid, kind=kind.name, address=address, target=target_id)
+        return cid
+
+    def wait_acks(self, cid: int, timeout_s: float = 3.0) -> bool:
+        end = self.clock() + timeout_s
+        p = self.pending[cid]
+        while p.done_at is None and not p.gave_up and self.clock() < end:
+            self.tr.wait(0.02)
+            self.step()
+        return p.done_at is not None
+
+    # ------------------------------------------------------------------------------------------ report
+
+    def monitor(self) -> list[dict]:
+        now = self.clock()
+        return [a.row(now) for a in self.agents.values()]
+
+    def summary(self) -> dict:
+        return {
+            "messages": self.messages, "accepted": self.validator.accepted,
+            "rejected": {r.value: n for r, n in self.validator.rejections.items()},
+            "agents": self.monitor(), "events": self.events,
+            "commands": {cid: {"kind": p.msg.kind.name, "attempts": p.attempts, "acks": p.acks,
+                               "latency_s": None if p.done_at is None else round(p.done_at - p.sent_at, 4),
+                               "gave_up": p.gave_up} for cid, p in self.pending.items()},
+        }
+
+    def run(self, until: float, schedule: list[dict] | None = None, stop=lambda: False, tick_s: float = 0.02) -> None:
+        """Until wall time ``until``: heartbeat, monitoring, and the scheduled commands (mission times)."""
+        todo = sorted(schedule or [], key=lambda c: c["t"])
+        while self.clock() < until and not stop():
+            self.tr.wait(tick_s)
+            self.step()
+            mt = self.mission_time()
+            while todo and mt is not None and mt >= todo[0]["t"]:
+                c = todo.pop(0)
+                self.send(c["kind"], c["address"], c["target"], c["formation"])
+        self.step()
+
+
+def write_summary(gs: GroundStation, path) -> None:
+    from pathlib import Path
+
+    Path(path).write_text(json.dumps(gs.summary(), indent=1, default=str))
+
+
+def ground_main(scenario: str, broker: str = "mqtt://127.0.0.1:1883", *, overrides: dict | None = None,
+                swarm: str = "encircle", origin: GeodeticOrigin = DEFAULT_ORIGIN, credentials: str | None = None,
+                ca_cert: str | None = None, record: str | None = None, summary: str | None = None,
+                start_file: str | None = None, t0: float | None = None, ready_file: str | None = None,
+                duration_s: float | None = None, commands: list[str] | None = None, lost_after_s: float = 1.0,
+                lockstep: bool = False, faults: dict | None = None) -> int:
+    """``encircle ground``: monitor, command, record until the end of the scenario (or SIGTERM / Ctrl-C)."""
+    import signal
+    from dataclasses import asdict
+
+    from encircle.comms.broker import GROUND_STATION_USER
+    from encircle.comms.transport import MqttTransport
+    from encircle.config.scenario import load_scenario
+    from encircle.swarm.agent import load_credentials, parse_broker_url, touch, wait_start
+    from encircle.swarm.replay import RecordWriter
+
+    scn = load_scenario(scenario, overrides)
+    host, port, tls = parse_broker_url(broker)
+    password = load_credentials(credentials, GROUND_STATION_USER)
+    tr = MqttTransport(GROUND_STATION_USER, host, port, username=GROUND_STATION_USER if password else None,
+                       password=password, ca_cert=ca_cert if (tls or ca_cert) else None)
+    m = build_mission(scn)
+    rec = None
+    if record:
+        rec = RecordWriter(record, {"format": "encircle-swarm-record", "version": 1, "swarm": swarm,
+                                    "origin": asdict(origin), "period_s": scn.control.period_s, "ids": m.ids,
+                                    "lockstep": lockstep, "faults": faults or {},
+                                    "scenario": scn.model_dump(mode="json")})
+    gs = GroundStation(scn, tr, swarm=swarm, origin=origin, record=rec, lost_after_s=lost_after_s, mission=m)
+    schedule = [parse_command(c) for c in commands or []]
+    stop = {"flag": False}
+    signal.signal(signal.SIGTERM, lambda s, f: stop.__setitem__("flag", True))
+    tr.start()
+    try:
+        if not tr.wait_connected(30.0):
+            raise ConnectionError(f"ground station: no connection to {broker} in 30 s")
+        time.sleep(0.2)
+        touch(ready_file)
+        # heartbeat while waiting for the start signal
+        import os
+
+        end_wait = time.time() + 120.0
+        start = None
+        while not stop["flag"] and time.time() < end_wait:
+            gs.step()
+            if t0 is not None or start_file is None or os.path.exists(start_file):
+                start = wait_start(start_file, t0)
+                break
+            time.sleep(0.02)
+        if start is None:
+            return 1
+        gs.start(start)
+        if rec is not None:
+            rec.header_update(time.time(), {"t0": start})
+        dur = scn.duration_s if duration_s is None else duration_s
+        try:
+            if lockstep:  # lockstep runs at its own pace: until every agent has sent its last state (or is lost)
+                K = int(round(scn.duration_s / scn.control.period_s))
+                hard_end = time.time() + 20 * dur + 60
+                while time.time() < hard_end and not stop["flag"]:
+                    gs.run(time.time() + 0.2, stop=lambda: stop["flag"])
+                    if all(a.last_state_seq >= K - 1 or a.lost for a in gs.agents.values()):
+                        break
+                gs.run(time.time() + 0.5)
+            else:
+                gs.run(start + dur + 1.0, schedule, stop=lambda: stop["flag"])
+        except KeyboardInterrupt:
+            pass
+        return 0
+    finally:
+        if rec is not None:
+            rec.close()
+        if summary:
+            write_summary(gs, summary)
+        tr.close()

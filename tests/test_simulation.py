@@ -1,0 +1,165 @@
+"""Closed-loop behaviour: the collision-avoidance guarantee (property test), per-agent law = vectorized law,
+the paper's scenarios, determinism, and the run command's outputs."""
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from encircle.cli.main import app
+from encircle.config.scenario import load_scenario, load_scenario_dict
+from encircle.control.law import ConsensusEdges, finalize, nominal_command
+from encircle.experiments.metrics import compute_metrics
+from encircle.sim.mission import build_mission
+from encircle.sim.runner import SlotBook, law_config, simulate
+
+RS, RC, VCAP, AMAX = 1.3, 2.2, 1.2, 6.0
+
+
+def _swap_scenario(starts, vels, slots_order, radius, duration=20.0, avoidance="hooke", form="paper"):
+    n = len(starts)
+    agents = [{"id": f"a{i}", "start_m": [float(starts[i][0]), float(starts[i][1])], "altitude_m": 5.0} for i in range(n)]
+    offsets = [[radius * np.cos(2 * np.pi * k / n), radius * np.sin(2 * np.pi * k / n)] for k in slots_order]
+    return load_scenario_dict({
+        "name": "prop", "seed": 0, "duration_s": duration,
+        "vehicle": {"model": "point_mass", "max_accel_mps2": AMAX},
+        "avoidance": {"method": avoidance, "form": form, "Rc_m": RC, "Rs_m": RS},
+        "noise": {"position_sigma_m": [0, 0], "velocity_sigma_mps": 0},
+        "targets": [{"id": "T", "trajectory": {"type": "static", "position_m": [0.0, 0.0]}}],
+        "agents": agents,
+        "groups": [{"id": "G", "target": "T", "agents": [a["id"] for a in agents], "topology": "ring"}],
+        "phases": [{"t_start_s": 0, "speed_cap_mps": VCAP, "formations": {"G": {"type": "offsets", "offsets_m": offsets}}}],
+        "log": {"animation": False, "plots": False},
+    })
+
+
+@st.composite
+def swarm_start(draw):
+    n = draw(st.integers(2, 6))
+    pts = draw(st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6)), min_size=n, max_size=n))
+    vel = draw(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1)), min_size=n, max_size=n))
+    order = draw(st.permutations(list(range(n))))
+    return np.array(pts), np.array(vel) * VCAP / np.sqrt(2), order
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(swarm_start(), st.sampled_from(["paper", "continuous"]))
+def test_avoidance_guarantee_no_pair_closer_than_rs(start, form):
+    """Random starts (pairs > Rs apart, speeds within the cap) sent to slots in random order, so paths
+    cross: no pair ever gets closer than Rs.
+
+    Precondition (physics, not tuning): a pair that is already inside the braking distance of any
+    bounded-acceleration vehicle cannot be saved, so each pair closer than Rc must be able to stop
+    before Rs: gap > closing² / (2 a_max) + closing · T.
+    """
+    pos, vel, order = start
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    iu = np.triu_indices(len(pos), 1)
+    assume(d[iu].min() > RS + 0.05)
+    rel = (pos[:, None] - pos[None]) / np.where(d > 0, d, 1)[..., None]
+    closing = -np.einsum("ijk,ijk->ij", rel, vel[:, None] - vel[None])  # > 0 when approaching
+    gap = d - RS
+    ok = (d >= RC) | (gap > np.maximum(closing, 0) ** 2 / (2 * AMAX) + np.maximum(closing, 0) * 0.05)
+    assume(ok[iu].all())
+    scn = _swap_scenario(pos, vel, order, radius=3.0)
+    m = build_mission(scn)
+    # start with the drawn velocities
+    res = simulate(scn, mission=m, initial_velocity=np.column_stack([vel, np.zeros(len(vel))]))
+    assert res.min_distance_m > RS, f"min distance {res.min_distance_m:.3f} m"
+    assert res.collisions_rs == 0
+
+
+def test_avoidance_off_crashes_same_crossing():
+    """The paired control: the same head-on crossing with avoidance off gets closer than Rs."""
+    pos = np.array([[-4.0, 0.0], [4.0, 0.3]])  # head-on, slightly offset
+    on = simulate(_swap_scenario(pos, None, [0, 1], radius=4.0, duration=15))
+    off = simulate(_swap_scenario(pos, None, [0, 1], radius=4.0, duration=15, avoidance="none"))
+    assert on.min_distance_m > RS
+    assert off.min_distance_m < RS and off.collisions_rs > 0
+
+
+def test_per_agent_law_equals_vectorized_law():
+    """The simulator is the vectorized special case of 'every agent runs the law on what it received'."""
+    scn = load_scenario("paper-formation-change")
+    m = build_mission(scn)
+    cfg = law_config(scn, m)
+    g = np.random.default_rng(5)
+    pos = m.start_pos + g.normal(scale=1.0, size=m.start_pos.shape)
+    pos[3] = pos[2] + [1.5, 0.3, 0.0]  # a pair inside Rc
+    vel = g.normal(scale=0.5, size=pos.shape)
+    book = SlotBook(m)
+    tstates = [tr.state(0.0) for tr in m.targets]
+    rp, rv, ra = book.offsets(0.0, tstates, pos)
+    tp = np.array([s[0] for s in tstates])[m.target_of]
+    tv = np.array([s[1] for s in tstates])[m.target_of]
+    ta = np.array([s[2] for s in tstates])[m.target_of]
+    e = m.edges
+    edges = ConsensusEdges(e.recv, e.w, pos[e.src], vel[e.src], rp[e.src], rv[e.src])
+    u = nominal_command(cfg, pos, vel, m.z_ref, m.hunter, m.kp, m.kv, m.pin, rp, rv, ra, tp, tv, ta, edges, m.start_pos)
+    sp_all, _ = finalize(cfg, m.avoidance.swarm(u, pos, vel), vel, m.yaw, 1.2)
+    for i in range(m.n):
+        sel = e.recv == i
+        own = slice(i, i + 1)
+        ed = ConsensusEdges(np.zeros(sel.sum(), dtype=np.intp), e.w[sel], pos[e.src[sel]], vel[e.src[sel]], rp[e.src[sel]], rv[e.src[sel]])
+        ui = nominal_command(cfg, pos[own], vel[own], m.z_ref[own], m.hunter[own], m.kp[own], m.kv[own], m.pin[own],
+                             rp[own], rv[own], ra[own], tp[own], tv[own], ta[own], ed, m.start_pos[own])
+        others = np.array([j for j in range(m.n) if j != i])
+        ua = m.avoidance.edges(ui, pos[own], vel[own], np.zeros(len(others), dtype=np.intp), pos[others], vel[others])
+        sp_i, _ = finalize(cfg, ua, vel[own], m.yaw[own], 1.2)
+        np.testing.assert_allclose(sp_i.accel[0], sp_all.accel[i], atol=1e-12)
+        np.testing.assert_allclose([sp_i.roll[0], sp_i.pitch[0], sp_i.thrust[0]], [sp_all.roll[i], sp_all.pitch[i], sp_all.thrust[i]], atol=1e-12)
+
+
+@pytest.mark.slow
+def test_paper_formation_change_reproduces_section_4_2():
+    res = simulate(load_scenario("paper-formation-change"))
+    mt = compute_metrics(res)
+    assert mt["min_distance_m"] > 1.3 and mt["collisions"] == 0
+    assert mt["encirclement_time_s"] is not None and mt["encirclement_time_s"] < 60
+    assert mt["final_max_tracking_error_m"] < 0.5
+    assert mt["final_max_speed_mps"] < 0.05
+    sp = np.linalg.norm(res.log.vel[:, :, :2], axis=2)
+    assert sp.max() < 1.2 * 1.05  # the cap holds (smooth limiter, small overshoot allowed)
+    # no jumps: largest change between two 250 Hz attitude samples
+    assert max(mt["max_attitude_step_deg"].values()) < 2.0
+
+
+@pytest.mark.slow
+def test_paper_encircle_5v1_meets_table_4_row():
+    mt = compute_metrics(simulate(load_scenario("paper-encircle-5v1")))
+    assert mt["encirclement_time_s"] is not None
+    assert mt["max_tracking_error_m"] <= 0.3254
+    assert mt["min_distance_m"] >= 1.3325
+    assert mt["collisions"] == 0
+
+
+def test_determinism_same_seed_same_metrics():
+    over = {"duration_s": 8.0, "vehicle.model": "point_mass"}
+    a = compute_metrics(simulate(load_scenario("paper-encircle-5v1", over)))
+    b = compute_metrics(simulate(load_scenario("paper-encircle-5v1", over)))
+    c = compute_metrics(simulate(load_scenario("paper-encircle-5v1", {**over, "seed": 99})))
+    for k in ("min_distance_m", "mean_tracking_error_m", "final_max_tracking_error_m", "encirclement_time_s"):
+        assert a[k] == b[k]
+    assert a["final_max_tracking_error_m"] != c["final_max_tracking_error_m"]
+
+
+def test_cli_run_writes_every_output(tmp_path):
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["run", "paper-encircle-5v1", "--out", str(out), "--set", "duration_s=6", "--set", "vehicle.model=point_mass"])
+    assert r.exit_code == 0, r.output
+    names = {p.name for p in out.iterdir()}
+    for f in ["metrics.json", "timeseries.csv", "targets.csv", "distance.csv", "trajectories.png", "speeds.png",
+              "tracking_error.png", "attitude.png", "min_distance.png", "animation.gif"]:
+        assert f in names, f
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ["scenario", "seed", "duration_s", "min_distance_m", "collisions", "encirclement_time_s", "max_tracking_error_m",
+              "mean_tracking_error_m", "control_time_ms", "groups"]:
+        assert k in m
+    assert set(m["control_time_ms"]) >= {"median", "p99"}
+    assert m["groups"][0]["agents"] == ["h1", "h2", "h3", "h4", "h5"]
+    header = (out / "timeseries.csv").read_text().splitlines()[0]
+    assert "n_m" in header and "vn_mps" in header and "roll_rad" in header and "track_err_m" in header
+    assert (out / "animation.gif").read_bytes()[:3] == b"GIF"
