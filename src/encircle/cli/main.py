@@ -150,7 +150,7 @@ def gains(
     scenario: Optional[str] = typer.Option(None, help="design for every group of this scenario instead"),
     json_out: bool = typer.Option(False, "--json", help="print JSON"),
 ):
-    """Design μ = [k_p, k_v] from the corrected Theorem-2 LMI (via Riccati) and verify the eigenvalues."""
+    """Design the consensus gains (k_p, k_v) from the corrected Theorem-2 LMI (via Riccati) and verify the eigenvalues."""
     from encircle.config.scenario import group_graph
     from encircle.control.gains import GainDesignError, design_gains
     from encircle.control.graph import TopologyError, check_spanning_tree, pinned_laplacian, topology_adjacency
@@ -211,3 +211,36 @@ def main():  # pragma: no cover
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())
+
+
+@app.command()
+def forms(
+    scenario: str = typer.Argument("paper-formation-change", help="scenario file or name"),
+    out_dir: Path = typer.Option(Path("results/hooke-forms"), "--out", "-o"),
+):
+    """Run a scenario with the paper's Hooke spring and the continuous variant and compare them."""
+    from encircle.experiments.forms import compare_hooke_forms, plot_forms
+
+    try:
+        table, runs = compare_hooke_forms(scenario)
+    except ScenarioError as exc:
+        _fail(str(exc))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "forms.json").write_text(json.dumps(table, indent=2))
+    plot_forms(runs, out_dir / "forms.png")
+    t = Table(title=f"Hooke forms on {scenario}")
+    for c in ["form", "min dist (m)", "collisions", "encirclement (s)", "speed TV (m/s)", "cmd rate RMS (m/s³)", "max att. step (°)"]:
+        t.add_column(c)
+    for f, r in table.items():
+        t.add_row(f, f"{r['min_distance_m']:.3f}", str(r["collisions"]), "—" if r["encirclement_time_s"] is None else f"{r['encirclement_time_s']:.2f}",
+                  f"{r['speed_total_variation_mps']:.2f}", f"{r['cmd_rate_rms_mps3']:.2f}", f"{max(r['max_attitude_step_deg'].values()):.2f}")
+    out.print(t)
+    out.print(f"results in {out_dir}")
+
+
+@app.command()
+def schema():
+    """Print the scenario file's JSON schema (every field with its description, type and bounds)."""
+    from encircle.config.scenario import Scenario
+
+    print(json.dumps(Scenario.model_json_schema(), indent=2))

@@ -196,6 +196,7 @@ class SwarmRun:
     ready_timeout_s: float = 90.0
     keep_run_files: bool = True
     quiet: bool = True
+    on_start: object = None  # callable(setup, t0) run in a thread once the start signal is written (tests)
 
 
 def _spawn(args: list[str], log: Path) -> subprocess.Popen:
@@ -287,6 +288,10 @@ def run_swarm(cfg: SwarmRun, progress=None) -> dict:
         tmp = run / "start.tmp"
         tmp.write_text(json.dumps({"t0": t0}))
         tmp.rename(run / "start.json")
+        if cfg.on_start is not None:
+            import threading
+
+            threading.Thread(target=cfg.on_start, args=(setup, t0), daemon=True).start()
         events = cfg.faults.events()
         T = scn.control.period_s
         K = int(round(scn.duration_s / T))
