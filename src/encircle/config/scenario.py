@@ -16,6 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from encircle.control.gains import GainDesignError, design_gains
 from encircle.control.graph import TopologyError, check_spanning_tree, pinned_laplacian, topology_adjacency
+from encircle.perception.noise import LocalizationNoiseProfile
+from encircle.perception.target_filter import TargetFilterConfig
 
 NE = tuple[float, float]
 
@@ -177,12 +179,41 @@ class TargetConfig(Strict):
 
 
 # ------------------------------------------------------------------------------------- agents/groups
+class ReconHover(Strict):
+    """Hover at the start position."""
+
+    type: Literal["hover"]
+
+
+class ReconCircle(Strict):
+    """Circle a point at constant speed (yaw stays fixed)."""
+
+    type: Literal["circle"]
+    center_m: NE
+    radius_m: float = Field(gt=0)
+    speed_mps: float = Field(gt=0)
+    clockwise: bool = False
+
+
+class ReconFollow(Strict):
+    """Keep a target in the middle of the image: stand off behind the (estimated) target along the
+    quadrotor's fixed yaw, at ``standoff_m`` (default: (altitude − target centre height) / tan(tilt))."""
+
+    type: Literal["follow"]
+    target: str
+    standoff_m: float | None = Field(None, gt=0)
+
+
+ReconPath = Annotated[Union[ReconHover, ReconCircle, ReconFollow], Field(discriminator="type")]
+
+
 class AgentConfig(Strict):
     id: str
     role: Literal["hunter", "recon"] = "hunter"
     start_m: NE = Field(description="start [north, east]")
     altitude_m: float = Field(gt=0, description="start altitude and altitude set-point (m above ground)")
     yaw_deg: float = Field(0.0, description="yaw, held fixed (the paper fixes it)")
+    path: ReconPath | None = Field(None, description="reconnaissance path: hover (default), circle or follow")
 
 
 class TopologyConfig(Strict):
@@ -250,6 +281,28 @@ class MetricsConfig(Strict):
     contact_distance_m: float = Field(0.4, gt=0, description="physical contact distance between quadrotors")
 
 
+class YoloPathConfig(Strict):
+    """The full render -> YOLOv5s path (small runs): which reconnaissance agents use it and how often."""
+
+    model: str | None = Field(None, description="ONNX file; None = the shipped default model")
+    sources: list[str] | None = Field(None, description="recon ids that render + run YOLO (None = all)")
+    every_n: int = Field(1, ge=1, description="run the detector every n control periods")
+    conf_threshold: float = Field(0.25, gt=0, lt=1)
+    association_px: float = Field(40.0, gt=0, description="a detection is labelled with the target whose true centre projects within this many px (simulation only, for metrics)")
+
+
+class PerceptionConfig(Strict):
+    """Reconnaissance: detect -> localize (Eqs. 37-41) -> filter; hunters use the estimate (DESIGN §3.6-3.7)."""
+
+    detector: Literal["camera_model", "yolo"] = Field("camera_model", description="camera_model (swarm scale) or yolo (render -> YOLOv5s)")
+    profile: LocalizationNoiseProfile = Field(default_factory=LocalizationNoiseProfile, description="camera, detection and pose errors")
+    filter: TargetFilterConfig = Field(default_factory=TargetFilterConfig, description="target Kalman filter and tracker")
+    iota_ht: float = Field(0.5, gt=0, le=1, description="target-centre height fraction ι_ht (Eq. 40)")
+    hunters_use_estimate: bool = Field(True, description="False: hunters get the true target state (perception still runs)")
+    yolo: YoloPathConfig = Field(default_factory=YoloPathConfig)
+    frames_to_save: int = Field(4, ge=0, description="rendered detection frames with boxes written to the output")
+
+
 class LogConfig(Strict):
     decimation: int = Field(1, ge=1, description="keep one control period in this many in the time series")
     animation: bool = Field(True, description="write an animation of the run")
@@ -278,6 +331,7 @@ class Scenario(Strict):
     phases: list[PhaseConfig] = Field(min_length=1)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     log: LogConfig = Field(default_factory=LogConfig)
+    perception: PerceptionConfig | None = Field(None, description="reconnaissance loop; None = hunters get the true target state")
 
     @model_validator(mode="after")
     def _cross_checks(self):
@@ -326,6 +380,18 @@ class Scenario(Strict):
                     design_gains(pinned_laplacian(W, gvec), self.control.gains.eta, self.control.gains.tau)
                 except GainDesignError as exc:
                     raise ValueError(f"control.gains (group {g.id!r}): {exc}") from None
+        for ai, a in enumerate(self.agents):
+            if a.path is not None and a.role != "recon":
+                raise ValueError(f"agents[{ai}].path: only reconnaissance agents (role: recon) fly a path")
+            if isinstance(a.path, ReconFollow) and a.path.target not in targets:
+                raise ValueError(f"agents[{ai}].path.target: unknown target {a.path.target!r}")
+        if self.perception is not None and not any(a.role == "recon" for a in self.agents):
+            raise ValueError("perception: needs at least one agent with role: recon")
+        if self.perception is not None and self.perception.yolo.sources:
+            recon = {a.id for a in self.agents if a.role == "recon"}
+            for s_ in self.perception.yolo.sources:
+                if s_ not in recon:
+                    raise ValueError(f"perception.yolo.sources: {s_!r} is not a reconnaissance agent")
         hunters = [a.id for a in self.agents if a.role == "hunter"]
         lost = [h for h in hunters if h not in member]
         if lost:

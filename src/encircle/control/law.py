@@ -63,8 +63,13 @@ def nominal_command(
     chi_a: np.ndarray,
     edges: ConsensusEdges,
     hold_pos: np.ndarray,
+    hold_vel: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``γ1 u^t`` for M agents: Eq. 12 horizontally for hunters, altitude hold vertically for all."""
+    """``γ1 u^t`` for M agents: Eq. 12 horizontally for hunters, altitude hold vertically for all.
+
+    Agents that are not hunters (reconnaissance, or hunters without a target estimate yet) track the
+    reference ``hold_pos`` (with velocity feed-forward ``hold_vel``) by a PD law.
+    """
     u = consensus_accel(
         pos, vel, rho_p, rho_v, rho_a, kp, kv, pin, chi_p, chi_v,
         edges.recv, edges.w, edges.nb_pos, edges.nb_vel, edges.nb_rho_p, edges.nb_rho_v,
@@ -72,7 +77,8 @@ def nominal_command(
     )
     if not np.all(hunter):
         other = ~hunter
-        u[other, :2] = cfg.hold_kp * (pos[other, :2] - hold_pos[other, :2]) + cfg.hold_kv * vel[other, :2]
+        ref_v = 0.0 if hold_vel is None else hold_vel[other, :2]
+        u[other, :2] = cfg.hold_kp * (pos[other, :2] - hold_pos[other, :2]) + cfg.hold_kv * (vel[other, :2] - ref_v)
     u[:, 2] = altitude_hold(pos[:, 2], vel[:, 2], z_ref, cfg.alt_kp, cfg.alt_kv)
     return cfg.gamma1 * u
 
