@@ -279,6 +279,7 @@ class PhaseConfig(Strict):
 class MetricsConfig(Strict):
     encirclement_threshold_m: float = Field(0.5, gt=0, description="tracking error threshold (DESIGN §5)")
     contact_distance_m: float = Field(0.4, gt=0, description="physical contact distance between quadrotors")
+    localization_warmup_s: float = Field(2.0, ge=0, description="localization errors are reported after this settling time")
 
 
 class YoloPathConfig(Strict):

@@ -64,6 +64,33 @@ def group_metrics(res: SimResult, gi: int, phase: int | None = None) -> dict:
     return out
 
 
+def localization_metrics(res: SimResult) -> dict | None:
+    """Raw (per detection) and filtered (per period) horizontal localization errors per target."""
+    loop = res.extra.get("perception")
+    if loop is None:
+        return None
+    a = loop.arrays()
+    warm = res.mission.scenario.metrics.localization_warmup_s
+    out = {}
+    for j, tid in enumerate(res.mission.target_ids):
+        raw = a["raw"]
+        sel = (raw[:, 2] == j) & (raw[:, 0] >= warm)
+        rerr = np.hypot(raw[sel, 3] - raw[sel, 5], raw[sel, 4] - raw[sel, 6])
+        ok = (a["est_t"] >= warm) & np.isfinite(a["est_pos"][:, j, 0]) if len(a["est_t"]) else np.zeros(0, bool)
+        ferr = np.hypot(*(a["est_pos"][ok, j] - a["true_pos"][ok, j]).T) if ok.any() else np.zeros(0)
+        sources = sorted({res.mission.ids[loop.recon[int(r)]] for r in raw[(raw[:, 2] == j), 1]}) if len(raw) else []
+        out[tid] = {
+            "raw_max_m": _fin(float(rerr.max())) if len(rerr) else None,
+            "raw_mean_m": _fin(float(rerr.mean())) if len(rerr) else None,
+            "filtered_max_m": _fin(float(ferr.max())) if len(ferr) else None,
+            "filtered_mean_m": _fin(float(ferr.mean())) if len(ferr) else None,
+            "n_measurements": int(sel.sum()),
+            "tracked_fraction": float(ok.mean()) if len(ok) else 0.0,
+            "sources": sources,
+        }
+    return out
+
+
 def compute_metrics(res: SimResult) -> dict:
     """The metrics dict written to ``metrics.json``."""
     m, log, scn = res.mission, res.log, res.mission.scenario
@@ -79,7 +106,14 @@ def compute_metrics(res: SimResult) -> dict:
         max_err, mean_err = float(err.max()), float(err.mean())
     ct = res.control_time_s * 1e3
     speeds = np.linalg.norm(log.vel[-1], axis=1)
-    return {
+    loc = localization_metrics(res)
+    if loc is not None:
+        for g in groups:
+            g["localization"] = loc[g["target"]]
+    extra = {}
+    if loc is not None:
+        extra = {"localization": loc, "perception": res.extra["perception"].summary()}
+    return extra | {
         "scenario": scn.name,
         "seed": scn.seed,
         "duration_s": scn.duration_s,

@@ -61,6 +61,30 @@ def write_timeseries(res: SimResult, folder: Path) -> list[Path]:
     return [p1, p2, p3]
 
 
+def write_perception_csv(res: SimResult, folder: Path) -> list[Path]:
+    """``detections.csv`` (raw localizations) and ``estimates.csv`` (filtered target states)."""
+    loop = res.extra["perception"]
+    a = loop.arrays()
+    m = res.mission
+    p1 = folder / "detections.csv"
+    with p1.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "source", "target", "est_n_m", "est_e_m", "true_n_m", "true_e_m", "error_m"])
+        for r in a["raw"]:
+            err = np.hypot(r[3] - r[5], r[4] - r[6])
+            w.writerow([f"{r[0]:.3f}", m.ids[loop.recon[int(r[1])]], m.target_ids[int(r[2])], *(f"{x:.4f}" for x in r[3:7]), f"{err:.4f}"])
+    p2 = folder / "estimates.csv"
+    with p2.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "target", "est_n_m", "est_e_m", "est_vn_mps", "est_ve_mps", "true_n_m", "true_e_m", "error_m"])
+        for k, t in enumerate(a["est_t"]):
+            for j, tid in enumerate(m.target_ids):
+                ep, ev, tp = a["est_pos"][k, j], a["est_vel"][k, j], a["true_pos"][k, j]
+                err = np.hypot(*(ep - tp))
+                w.writerow([f"{t:.3f}", tid, *(f"{x:.4f}" for x in (*ep, *ev, *tp, err))])
+    return [p1, p2]
+
+
 def write_run(res: SimResult, metrics: dict, out_dir: Path, plots: bool = True, animation: bool = True, progress=None) -> list[Path]:
     """Write everything for one run into ``out_dir`` atomically; returns the written paths."""
     out_dir = Path(out_dir)
@@ -70,10 +94,16 @@ def write_run(res: SimResult, metrics: dict, out_dir: Path, plots: bool = True, 
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
         (tmp / "scenario.json").write_text(res.mission.scenario.model_dump_json(indent=2))
         write_timeseries(res, tmp)
+        if "perception" in res.extra:
+            write_perception_csv(res, tmp)
         if plots:
             from encircle.viz.plots import write_figures
 
             write_figures(res, tmp)
+            if "perception" in res.extra:
+                from encircle.viz.perception_plots import write_perception_figures
+
+                write_perception_figures(res, tmp)
         if animation:
             from encircle.viz.animate import write_animation
 

@@ -154,6 +154,15 @@ def simulate(
     e = m.edges
     hunters = m.hunter
     tgt_idx = np.where(m.target_of >= 0, m.target_of, 0)
+    perception = None
+    if scn.perception is not None:
+        from encircle.sim.perception_loop import PerceptionLoop
+
+        perception = PerceptionLoop(scn, m, np.random.default_rng(rng.integers(2**63)))
+    hold_pos = m.start_pos.copy()
+    hold_vel = np.zeros_like(hold_pos)
+    active = hunters.copy()
+    last_heading = [tr.initial_heading for tr in m.targets]
     for k in range(K):
         t = k * T
         # truth about targets
@@ -163,18 +172,30 @@ def simulate(
         ta = np.array([s[2] for s in tstates])
         # 1. sense + share (perfect transport)
         p_meas, v_meas, _ = sensor.measure(state.pos, state.vel, state.euler)
-        # 2. target state χ each agent uses
-        if target_estimator is not None:
+        # 2. target state χ each agent uses: truth, or the reconnaissance estimate
+        chi_p, chi_v, chi_a = tp[tgt_idx], tv[tgt_idx], ta[tgt_idx]
+        if perception is not None:
+            headings = []
+            for ti, tr in enumerate(m.targets):
+                last_heading[ti] = tr.heading(t, last_heading[ti])[0]
+                headings.append(last_heading[ti])
+            e_p, e_v, e_a, have, ref_p, ref_v = perception.step(k, t, state, tstates, headings)
+            recon = ~hunters
+            hold_pos[recon], hold_vel[recon] = ref_p[recon], ref_v[recon]
+            if scn.perception.hunters_use_estimate:
+                chi_p, chi_v, chi_a = e_p, e_v, e_a
+                newly_idle = hunters & active & ~have
+                hold_pos[newly_idle] = p_meas[newly_idle]  # lost the target: hold where we are
+                active = hunters & have
+        elif target_estimator is not None:
             chi_p, chi_v, chi_a = target_estimator(t, state, tstates)
-        else:
-            chi_p, chi_v, chi_a = tp[tgt_idx], tv[tgt_idx], ta[tgt_idx]
         # 3-4. slots
         rp, rv, ra = book.offsets(t, tstates, p_meas)
         # 5. the law, timed
         c0 = time.perf_counter()
         edges = ConsensusEdges(e.recv, e.w, p_meas[e.src], v_meas[e.src], rp[e.src], rv[e.src])
         u_nom = nominal_command(
-            cfg, p_meas, v_meas, m.z_ref, hunters, m.kp, m.kv, m.pin, rp, rv, ra, chi_p, chi_v, chi_a, edges, m.start_pos
+            cfg, p_meas, v_meas, m.z_ref, active, m.kp, m.kv, m.pin, rp, rv, ra, chi_p, chi_v, chi_a, edges, hold_pos, hold_vel
         )
         u = m.avoidance.swarm(u_nom, p_meas, v_meas)
         v_cap = scn.phases[book.phase].speed_cap_mps
@@ -213,7 +234,11 @@ def simulate(
         max_att = np.maximum(max_att, info.max_attitude_step)
         if progress is not None:
             progress(k + 1, K)
+    extra = {}
+    if perception is not None:
+        extra["perception"] = perception
     return SimResult(
         mission=m, log=log, control_time_s=ctl_time, max_attitude_step=max_att, min_distance_m=min_d,
         collisions_rs=n_rs, collisions_contact=n_contact, min_pair=min_pair, wall_time_s=time.perf_counter() - wall0,
+        extra=extra,
     )
