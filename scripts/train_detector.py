@@ -71,6 +71,9 @@ def main(argv=None) -> int:
     ap.add_argument("--project", type=Path, default=Path("/work/encircle-train/runs"))
     ap.add_argument("--name", default="yolov5s")
     ap.add_argument("--resume", action="store_true", help="resume from --project/--name/weights/last.pt")
+    ap.add_argument("--resume-set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="with --resume: rewrite training arguments stored in last.pt first, e.g. epochs=30 "
+                         "imgsz=416 close_mosaic=3 data=/path/data.yaml (Ultralytics' resume would keep them)")
     ap.add_argument("--skip-train", action="store_true", help="only export/quantize an existing best.pt")
     ap.add_argument("--weights", type=Path, default=None, help="checkpoint to export (default: best.pt)")
     ap.add_argument("--out", type=Path, default=REPO / "models" / "yolov5s-synthetic")
@@ -110,7 +113,10 @@ def main(argv=None) -> int:
     t0 = time.time()
     if not args.skip_train:
         if args.resume:
-            model = YOLO(str(run_dir / "weights" / "last.pt"))
+            last = run_dir / "weights" / "last.pt"
+            if args.resume_set:
+                rewrite_train_args(last, args.resume_set)
+            model = YOLO(str(last))
         else:
             model = YOLO(args.model)  # builds from the yaml: random init, no download
         for ev in ("on_pretrain_routine_end", "on_train_start", "on_train_epoch_start", "on_val_start"):
@@ -147,6 +153,20 @@ def main(argv=None) -> int:
             "batch": args.batch, "seed": args.seed, "val_seed": args.val_seed, "data_dir": str(args.data_dir)}
     (args.out / "train_info.json").write_text(json.dumps(info, indent=1))
     return 0
+
+
+def rewrite_train_args(ckpt_path: Path, assignments: list[str]) -> None:
+    """Change ``train_args`` in an Ultralytics checkpoint (e.g. more epochs, a larger image size, more data)
+    so that ``resume=True`` continues with them."""
+    import yaml
+    import torch
+
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    for a in assignments:
+        k, v = a.split("=", 1)
+        ckpt["train_args"][k] = yaml.safe_load(v)
+        print(f"resume: {k} = {ckpt['train_args'][k]!r}")
+    torch.save(ckpt, ckpt_path)
 
 
 def quantize_conv_int8(fp32: Path, out: Path, data_dir: Path, imgsz: int, n_frames: int) -> None:

@@ -85,10 +85,21 @@ def print_metrics(m: dict, out_dir: Path | None = None) -> None:
     t.add_row("all", "", str(m["n_agents"]), f(m["encirclement_time_s"], "{:.2f}"), f(m["max_tracking_error_m"], "{:.4f}"),
               f(m["mean_tracking_error_m"], "{:.4f}"), f(m["min_distance_m"], "{:.4f}"), style="bold")
     out.print(t)
+    if "localization" in m:
+        lt = Table(title="localization (horizontal error after warm-up, m)")
+        for c in ["group", "target", "raw max", "raw mean", "filtered max", "filtered mean", "measurements", "sources"]:
+            lt.add_column(c)
+        for g in m["groups"]:
+            lo = g.get("localization") or {}
+            lt.add_row(g["group"], g["target"], f(lo.get("raw_max_m"), "{:.4f}"), f(lo.get("raw_mean_m"), "{:.4f}"),
+                       f(lo.get("filtered_max_m"), "{:.4f}"), f(lo.get("filtered_mean_m"), "{:.4f}"), str(lo.get("n_measurements", 0)),
+                       ",".join(lo.get("sources", [])))
+        out.print(lt)
+    att = "largest 250 Hz attitude step" if m["vehicle_model"] == "rigid_body" else "largest commanded attitude step (20 Hz)"
     out.print(
         f"collisions (< Rs): {m['collisions']}   contacts: {m['contacts']}   final max speed: {m['final_max_speed_mps']:.3f} m/s   "
         f"control law: median {m['control_time_ms']['median']:.3f} ms, p99 {m['control_time_ms']['p99']:.3f} ms   "
-        f"largest 250 Hz attitude step: roll {m['max_attitude_step_deg']['roll']:.2f}°, pitch {m['max_attitude_step_deg']['pitch']:.2f}°"
+        f"{att}: roll {m['max_attitude_step_deg']['roll']:.2f}°, pitch {m['max_attitude_step_deg']['pitch']:.2f}°"
     )
     if out_dir is not None:
         out.print(f"results in [bold]{out_dir}[/] (metrics.json, timeseries.csv, *.png, animation.gif)")

@@ -220,9 +220,10 @@ class PerceptionLoop:
                 self.tracker.add(Measurement(t_img, pts[q, :2].copy(), C, source_id=int(i), target_id=tid))
                 if tid is not None:
                     self.log.raw.append((t_img, r, tid, pts[q, 0], pts[q, 1], tp_img[tid, 0], tp_img[tid, 1]))
-            if image is None and self._saved_frames < self.cfg.frames_to_save and self._want_frame(t):
+            want = self._saved_frames < self.cfg.frames_to_save and self._want_frame(t) and r == self._saved_frames % len(self.recon)
+            if image is None and want:
                 image = self._render_for_log(t_img, pos_img[r], eul_img[r], tp_img, head_img)
-            if image is not None and self._saved_frames < self.cfg.frames_to_save and self._want_frame(t):
+            if image is not None and want:
                 self.log.frames.append((t_img, self.m.ids[i], image, [d for d, _ in labelled], pts.copy()))
                 self._saved_frames += 1
 

@@ -1,0 +1,91 @@
+"""The reconnaissance loop in the simulator: convergence without noise, filtering beats raw, Table 3 targets."""
+
+import numpy as np
+import pytest
+
+from encircle.config.scenario import ScenarioError, load_scenario, load_scenario_dict
+from encircle.experiments.metrics import compute_metrics
+from encircle.sim.runner import simulate
+
+NOISELESS = {
+    "camera": {"width": 640, "height": 480, "hfov_deg": 70.0, "tilt_deg": 45.0},
+    "detection": {"pixel_sigma_px": 0.0, "miss_probability": 0.0, "false_alarm_rate": 0.0},
+    "pose": {"attitude_sigma_deg": [0, 0, 0], "position_sigma_h_m": 0.0, "position_sigma_v_m": 0.0, "height_sigma_m": 0.0},
+}
+
+
+def _one_target(profile, duration=25.0, traj=None):
+    return load_scenario_dict({
+        "name": "loc-1", "seed": 4, "duration_s": duration,
+        "vehicle": {"model": "point_mass"},
+        "noise": {"position_sigma_m": [0, 0], "velocity_sigma_mps": 0},
+        "perception": {"profile": profile, "filter": {"model": "cv", "accel_psd": 0.05}},
+        "targets": [{"id": "V", "trajectory": traj or {"type": "constant_velocity", "start_m": [0, 0], "velocity_mps": [0.8, 0.3]}}],
+        "agents": [
+            {"id": "r", "role": "recon", "start_m": [-11.25, 0], "altitude_m": 12.0, "path": {"type": "follow", "target": "V"}},
+            {"id": "a", "start_m": [-6, -2], "altitude_m": 6.0},
+            {"id": "b", "start_m": [-6, 2], "altitude_m": 6.0},
+        ],
+        "groups": [{"id": "G", "target": "V", "agents": ["a", "b"], "topology": "ring"}],
+        "phases": [{"t_start_s": 0, "formations": {"G": {"type": "arc_behind", "radius_m": 4.0, "span_deg": 90}}}],
+        "log": {"animation": False, "plots": False},
+    })
+
+
+def test_noise_off_estimate_converges_to_true_state():
+    res = simulate(_one_target(NOISELESS))
+    a = res.extra["perception"].arrays()
+    ep, tp = a["est_pos"][:, 0], a["true_pos"][:, 0]
+    assert np.isfinite(ep[-1]).all()
+    assert np.linalg.norm(ep[-1] - tp[-1]) < 0.01
+    np.testing.assert_allclose(a["est_vel"][-1, 0], [0.8, 0.3], atol=0.02)
+    raw = a["raw"]
+    late = raw[raw[:, 0] > 5]
+    # without noise each localization is exact (the geometry is exact)
+    assert np.hypot(late[:, 3] - late[:, 5], late[:, 4] - late[:, 6]).max() < 1e-6
+    mt = compute_metrics(res)
+    assert mt["encirclement_time_s"] is not None and mt["groups"][0]["mean_tracking_error_m"] < 0.05
+
+
+def test_noise_on_filtered_error_below_raw():
+    res = simulate(_one_target({"camera": NOISELESS["camera"]}, traj={"type": "smooth_random", "start_m": [0, 0], "mean_velocity_mps": [0.6, 0.2], "seed": 5}))
+    loc = compute_metrics(res)["localization"]["V"]
+    assert loc["n_measurements"] > 300
+    assert loc["filtered_mean_m"] < 0.7 * loc["raw_mean_m"]
+    assert loc["filtered_max_m"] < loc["raw_max_m"]
+
+
+def test_hunters_wait_for_a_track_and_hold():
+    # target starts out of view of the recon (behind it): no track, hunters hold their start positions
+    sc = _one_target(NOISELESS, duration=4.0, traj={"type": "static", "position_m": [-40.0, 0.0]})
+    res = simulate(sc)
+    assert np.all(np.isnan(res.extra["perception"].arrays()["est_pos"]))
+    hunters = res.mission.hunter
+    np.testing.assert_allclose(res.log.pos[-1, hunters, :2], res.mission.start_pos[hunters, :2], atol=0.02)
+
+
+def test_validation_of_perception_fields():
+    base = _one_target(NOISELESS).model_dump(mode="json")
+    bad = {**base, "agents": [{**base["agents"][1], "path": {"type": "hover"}}] + base["agents"][:1] + base["agents"][2:]}
+    with pytest.raises(ScenarioError, match="only reconnaissance agents"):
+        load_scenario_dict(bad)
+    bad2 = {**base, "agents": [{**base["agents"][0], "path": {"type": "follow", "target": "X"}}] + base["agents"][1:]}
+    with pytest.raises(ScenarioError, match="unknown target"):
+        load_scenario_dict(bad2)
+
+
+@pytest.mark.slow
+def test_paper_localize_track_meets_table_3_targets():
+    """Default noise profile (640x480, 70°, 2 px, 0.3°, 2/3 cm, 5 cm height, 20 Hz, 5 % missed)."""
+    scn = load_scenario("paper-localize-track")
+    prof = scn.perception.profile
+    assert prof.detection.pixel_sigma_px >= 2 and prof.detection.miss_probability >= 0.05
+    assert min(prof.pose.attitude_sigma_deg) >= 0.3 and prof.pose.height_sigma_m >= 0.05
+    mt = compute_metrics(simulate(scn))
+    g = {x["group"]: x for x in mt["groups"]}
+    assert g["G2"]["localization"]["filtered_mean_m"] <= 0.1354  # the group whose recon flies at 16 m
+    for x in g.values():
+        lo = x["localization"]
+        assert lo["filtered_mean_m"] < lo["raw_mean_m"]
+        assert x["mean_tracking_error_m"] is not None and x["mean_tracking_error_m"] <= 0.2960
+    assert mt["min_distance_m"] > 1.3 and mt["collisions"] == 0
