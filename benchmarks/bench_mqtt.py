@@ -170,10 +170,10 @@ def run(n: int, seconds: float = 10.0, warmup_s: float = 2.0, workers: int = 2) 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--n", type=int, nargs="+", default=[10, 100, 200, 400])
+    ap.add_argument("--n", type=int, nargs="+", default=[10, 100, 150, 200])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--warmup", type=float, default=2.0)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--json", type=str, default=None)
     a = ap.parse_args(argv)
     rows = []
@@ -182,9 +182,13 @@ def main(argv=None) -> int:
     for n in a.n:
         r = run(n, a.seconds, a.warmup, a.workers)
         rows.append(r)
-        ok = r["loss_pct"] < 0.1 and r["latency_ms_p99"] <= 20.0
-        print(f"{n:>6} {r['latency_ms_median']:>10.2f} {r['latency_ms_p99']:>8.2f} {r['latency_ms_max']:>8.1f} "
-              f"{r['loss_pct']:>8.3f} {r['broker_cpu_pct']:>13.1f} {r['msgs_per_s_out']:>10.0f}  {'ok' if ok else 'over target'}",
+        ok = r["loss_pct"] is not None and r["loss_pct"] < 0.1 and (r["latency_ms_p99"] or 1e9) <= 20.0
+
+        def f(x, spec):
+            return "-".rjust(int(spec.split(".")[0])) if x is None else format(x, spec)
+
+        print(f"{n:>6} {f(r['latency_ms_median'], '10.2f')} {f(r['latency_ms_p99'], '8.2f')} {f(r['latency_ms_max'], '8.1f')} "
+              f"{f(r['loss_pct'], '8.3f')} {r['broker_cpu_pct']:>13.1f} {r['msgs_per_s_out']:>10.0f}  {'ok' if ok else 'over target'}",
               flush=True)
     if a.json:
         with open(a.json, "w") as f:

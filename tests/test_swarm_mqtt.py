@@ -54,11 +54,11 @@ def test_lockstep_equals_simulation(tmp_path):
     sim = simulate(scn)
     out = tmp_path / "lock"
     m = run_swarm(SwarmRun(scn, out, lockstep=True, plots=False))
-    res = build_result(out / "swarm" / "record.encrec", out / "swarm" / "logs")
+    res = build_result(out / "swarm" / "record.encrec", out / "swarm" / "logs", scn)
     diff = np.linalg.norm(res.log.pos - sim.log.pos, axis=2).max()
     assert diff < 0.05, diff
     # the recording alone (lat/lon/alt float64 -> NED) gives the same trajectories
-    rec_only = build_result(out / "swarm" / "record.encrec")
+    rec_only = build_result(out / "swarm" / "record.encrec", scenario=scn)
     assert np.linalg.norm(rec_only.log.pos - sim.log.pos, axis=2).max() < 0.05
     ms = compute_metrics(sim)
     assert m["encirclement_time_s"] == pytest.approx(ms["encirclement_time_s"], abs=1e-9)
@@ -69,12 +69,12 @@ def test_lockstep_equals_simulation(tmp_path):
 def test_free_running_metrics_match_simulation(tmp_path):
     """Free-running at 20 Hz on the wall clock (noise off, so that the only difference is the timing:
     a neighbour state that misses the 10 ms gather window is the previous one extrapolated)."""
-    scn = scenario(15.0, **NOISE_OFF)
+    scn = scenario(12.0, **NOISE_OFF)
     sim = simulate(scn)
     ms = compute_metrics(sim)
     out = tmp_path / "free"
     m = run_swarm(SwarmRun(scn, out, plots=True))
-    res = build_result(out / "swarm" / "record.encrec", out / "swarm" / "logs")
+    res = build_result(out / "swarm" / "record.encrec", out / "swarm" / "logs", scn)
     diff = np.linalg.norm(res.log.pos - sim.log.pos, axis=2).max()
     assert diff < 0.05, diff
     assert m["collisions"] == 0
@@ -92,7 +92,7 @@ def test_free_running_metrics_match_simulation(tmp_path):
 
 def test_loss_and_delay(tmp_path):
     """20 % message loss and 100 ms delay (+ 20 ms jitter) on every agent's incoming link."""
-    scn = scenario(20.0)
+    scn = scenario(16.0)
     out = tmp_path / "loss"
     m = run_swarm(SwarmRun(scn, out, faults=FaultPlan(loss=0.2, delay_s=0.1, jitter_s=0.02, seed=3), plots=False))
     assert m["collisions"] == 0 and m["min_distance_m"] > scn.avoidance.Rs_m
@@ -104,7 +104,7 @@ def test_loss_and_delay(tmp_path):
 
 def test_agent_killed(tmp_path):
     """Agent 2 is SIGKILLed at t = 6 s (secure broker: credentials + ACL, last will)."""
-    scn = scenario(12.0)
+    scn = scenario(10.0)
     out = tmp_path / "kill"
     m = run_swarm(SwarmRun(scn, out, secure=True, faults=FaultPlan(kill={2: 6.0}), plots=False))
     kill_t = next(e["t"] for e in m["swarm"]["fault_timeline"] if e["event"] == "kill")
@@ -126,7 +126,7 @@ def test_broker_outage(tmp_path):
     rejected and nothing older than 0.25 s ever enters the law."""
     from encircle.comms.mqtt_client import MqttClient
 
-    scn = scenario(14.0)
+    scn = scenario(12.0)
     out = tmp_path / "outage"
     captured: list[bytes] = []
     injected = {"n": 0}

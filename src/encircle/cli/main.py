@@ -255,3 +255,31 @@ def schema():
     from encircle.config.scenario import Scenario
 
     print(json.dumps(Scenario.model_json_schema(), indent=2))
+
+
+@app.command()
+def compare(
+    scenario: str = typer.Argument(..., help="scenario file or name"),
+    methods: str = typer.Option("proposed,apf,leader-follower,orca,cbf", help="comma-separated methods"),
+    trials: int = typer.Option(6, "--trials", "-k", min=1, help="paired trials per method"),
+    out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/compare-NAME)"),
+    workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field for every trial"),
+):
+    """Paired Monte Carlo comparison of methods: comparison.csv/.md, stats.json (Wilcoxon), fig9.png."""
+    from encircle.control.methods import METHODS
+    from encircle.experiments.compare import compare as run_compare
+
+    ms = [m.strip() for m in methods.split(",") if m.strip()]
+    bad = [m for m in ms if m not in METHODS]
+    if bad:
+        _fail(f"--methods: unknown method(s) {', '.join(bad)} (known: {', '.join(METHODS)})")
+    out_dir = out_dir or Path("results") / f"compare-{Path(scenario).stem}"
+    try:
+        with _progress() as prog:
+            task = prog.add_task(f"{len(ms)} methods × {trials} trials", total=len(ms) * trials)
+            res = run_compare(scenario, ms, trials, out_dir, workers, parse_sets(set_), progress=lambda n, k: prog.update(task, completed=n))
+    except ScenarioError as exc:
+        _fail(str(exc))
+    out.print((out_dir / "comparison.md").read_text())
+    out.print(f"results in {out_dir} (comparison.csv, comparison.md, stats.json, trials.csv, fig9.png)")

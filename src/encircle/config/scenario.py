@@ -282,6 +282,19 @@ class MetricsConfig(Strict):
     localization_warmup_s: float = Field(2.0, ge=0, description="localization errors are reported after this settling time")
 
 
+class BaselinesConfig(Strict):
+    """Parameters of the comparison methods (defaults: see README "Method comparison")."""
+
+    apf_k_rep: float = Field(60.0, ge=0, description="APF repulsive gain (m³/s²)")
+    apf_d0_m: float = Field(2.2, gt=0, description="APF influence distance (= Rc)")
+    orca_radius_m: float = Field(0.65, gt=0, description="ORCA agent radius (Rs/2: radii sum = Rs)")
+    orca_time_horizon_s: float = Field(2.0, gt=0, description="ORCA time horizon τ")
+    orca_v_max_mps: float = Field(3.0, gt=0, description="ORCA maximum speed")
+    cbf_gamma: float = Field(1.0, gt=0, description="CBF class-K gain (cubic)")
+    cbf_a_brake_mps2: float = Field(3.0, gt=0, description="braking acceleration assumed by the barrier")
+    cbf_a_max_mps2: float | None = Field(None, gt=0, description="per-axis box on the CBF command (None: none)")
+
+
 class YoloPathConfig(Strict):
     """The full render -> YOLOv5s path (small runs): which reconnaissance agents use it and how often."""
 
@@ -333,6 +346,10 @@ class Scenario(Strict):
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     log: LogConfig = Field(default_factory=LogConfig)
     perception: PerceptionConfig | None = Field(None, description="reconnaissance loop; None = hunters get the true target state")
+    method: Literal["proposed", "hooke-continuous", "apf", "leader-follower", "orca", "cbf"] = Field(
+        "proposed", description="formation law + avoidance (the paper's method is `proposed`)"
+    )
+    baselines: BaselinesConfig = Field(default_factory=BaselinesConfig)
 
     @model_validator(mode="after")
     def _cross_checks(self):

@@ -59,3 +59,54 @@ class NoAvoidance:
 
     def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel):
         return u_nom.copy()
+
+
+class ORCAFilter:
+    """ORCA (van den Berg et al. 2011) on the nominal command, horizontal (see ``baselines/orca.py``)."""
+
+    name = "orca"
+
+    def __init__(self, radius: float, time_horizon: float, dt: float, v_max: float, neighbor_dist: float, max_neighbors: int = 10):
+        self.kw = dict(radius=radius, time_horizon=time_horizon, dt=dt, v_max=v_max, neighbor_dist=neighbor_dist, max_neighbors=max_neighbors)
+        self.sensing_range = neighbor_dist
+
+    def swarm(self, u_nom, pos, vel):
+        from encircle.control.baselines import orca_filter
+
+        return orca_filter(u_nom, pos, vel, **self.kw)
+
+    def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel):
+        return _local_filter(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel)
+
+
+class CBFFilter:
+    """Safety barrier certificates (Wang, Ames, Egerstedt 2017): one sparse QP per step (``baselines/cbf.py``)."""
+
+    name = "cbf"
+
+    def __init__(self, d_safe: float, gamma: float, a_brake: float, neighbor_dist: float, a_max: float | None):
+        self.kw = dict(d_safe=d_safe, gamma=gamma, a_brake=a_brake, neighbor_dist=neighbor_dist, a_max=a_max)
+        self.sensing_range = neighbor_dist
+        self.last_info: dict = {}
+
+    def swarm(self, u_nom, pos, vel):
+        from encircle.control.baselines import cbf_filter
+
+        u, self.last_info = cbf_filter(u_nom, pos, vel, **self.kw)
+        return u
+
+    def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel):
+        return _local_filter(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel)
+
+
+def _local_filter(f, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel):
+    """Decentralized use of a swarm filter: each receiver solves its own neighbourhood, in which its
+    received neighbours are assumed to keep their velocity (nominal = 0) — the usual decentralized form."""
+    out = np.empty_like(u_nom)
+    for i in range(len(own_pos)):
+        sel = recv == i
+        P = np.vstack([own_pos[i : i + 1], nb_pos[sel]])
+        V = np.vstack([own_vel[i : i + 1], nb_vel[sel]])
+        U = np.vstack([u_nom[i : i + 1], np.zeros((int(sel.sum()), 3))])
+        out[i] = f.swarm(U, P, V)[0]
+    return out

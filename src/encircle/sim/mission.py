@@ -20,8 +20,7 @@ from encircle.config.scenario import (
     group_graph,
 )
 from encircle.control import formations as F
-from encircle.control.avoidance import HookeParams
-from encircle.control.filters import AvoidanceFilter, HookeFilter, NoAvoidance
+from encircle.control.filters import AvoidanceFilter
 from encircle.control.gains import design_gains
 from encircle.control.graph import EdgeList, pinned_laplacian
 from encircle.dynamics import PointMass, RigidBody, RigidBodyParams
@@ -111,11 +110,9 @@ def make_vehicle(scn: Scenario):
 
 
 def make_avoidance(scn: Scenario) -> AvoidanceFilter:
-    a = scn.avoidance
-    if a.method == "none":
-        return NoAvoidance()
-    prm = HookeParams(Rc=a.Rc_m, Rs=a.Rs_m, alpha=a.alpha, beta=a.beta, form=a.form, min_gap=a.min_gap_m)
-    return HookeFilter(prm, scn.control.gamma2)
+    from encircle.control.methods import make_filter
+
+    return make_filter(scn)
 
 
 def build_mission(scn: Scenario) -> Mission:

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from encircle.config.scenario import Scenario
 from encircle.control import formations as F
 from encircle.control.law import ConsensusEdges, LawConfig, finalize, nominal_command
+from encircle.control.methods import baseline_formation
 from encircle.dynamics.base import SwarmState
 from encircle.sim.mission import Mission, build_mission, formation_offsets, max_thrust
 from encircle.sim.noise import OwnStateSensor
@@ -197,6 +198,8 @@ def simulate(
         u_nom = nominal_command(
             cfg, p_meas, v_meas, m.z_ref, active, m.kp, m.kv, m.pin, rp, rv, ra, chi_p, chi_v, chi_a, edges, hold_pos, hold_vel
         )
+        if scn.method in ("apf", "leader-follower"):
+            u_nom = baseline_formation(scn, m, u_nom, p_meas, v_meas, active, chi_p + rp, chi_v + rv, chi_a + ra, cfg.gamma1)
         u = m.avoidance.swarm(u_nom, p_meas, v_meas)
         v_cap = scn.phases[book.phase].speed_cap_mps
         sp, capped = finalize(cfg, u, v_meas, m.yaw, v_cap)

@@ -152,7 +152,7 @@ def in_process_result(run: InProcessRun):
     with tempfile.TemporaryDirectory() as d:
         for a in run.agents:
             a.save(d)
-        return build_result(run.record, d)
+        return build_result(run.record, d, run.agents[0].scn if run.agents else None)
 
 
 # ------------------------------------------------------------------------------------------ processes
@@ -323,7 +323,7 @@ def run_swarm(cfg: SwarmRun, progress=None) -> dict:
         _stop_children(procs)
         broker.close()
     (run / "timeline.json").write_text(json.dumps({"t0": t0, "faults": timeline}, indent=1))
-    metrics = replay(record, out_dir, agent_logs=logs, plots=cfg.plots, animation=cfg.animation)
+    metrics = replay(record, out_dir, agent_logs=logs, plots=cfg.plots, animation=cfg.animation, scenario=scn)
     gsum = json.loads((run / "ground.json").read_text()) if (run / "ground.json").exists() else {}
     metrics["swarm"].update({
         "mode": "lockstep" if cfg.lockstep else "free-running", "secure": cfg.secure, "tls": cfg.tls,

@@ -138,10 +138,11 @@ def _fill_gaps(x: np.ndarray, have: np.ndarray, last: int) -> None:
         x[last + 1 :, c] = x[last, c]
 
 
-def build_result(record: str | Path, agent_logs: str | Path | None = None) -> SimResult:
-    """A recording (+ optional agent logs) -> ``SimResult`` (see the module docstring)."""
+def build_result(record: str | Path, agent_logs: str | Path | None = None, scenario=None) -> SimResult:
+    """A recording (+ optional agent logs) -> ``SimResult`` (see the module docstring). ``scenario``: use
+    this validated scenario instead of the one stored in the recording (the launcher passes its own)."""
     header, recs = read_record(record)
-    scn = load_scenario_dict(header["scenario"], str(record))
+    scn = scenario if scenario is not None else load_scenario_dict(header["scenario"], str(record))
     m = build_mission(scn)
     o = header.get("origin", {})
     origin = GeodeticOrigin(o.get("lat0_deg", 39.0), o.get("lon0_deg", 117.0), o.get("alt0_m", 0.0))
@@ -236,12 +237,12 @@ def build_result(record: str | Path, agent_logs: str | Path | None = None) -> Si
 
 
 def replay(record: str | Path, out_dir: str | Path, agent_logs: str | Path | None = None, plots: bool = True,
-           animation: bool = False) -> dict:
+           animation: bool = False, scenario=None) -> dict:
     """Recording -> metrics.json + time series + figures (``write_run``); returns the metrics."""
     from encircle.experiments.metrics import compute_metrics
     from encircle.sim.output import write_run
 
-    res = build_result(record, agent_logs)
+    res = build_result(record, agent_logs, scenario)
     metrics = compute_metrics(res)
     metrics["swarm"] = swarm_metrics(res, record)
     write_run(res, metrics, Path(out_dir), plots=plots, animation=animation)
