@@ -68,7 +68,12 @@ class ORCAFilter:
 
     def __init__(self, radius: float, time_horizon: float, dt: float, v_max: float, neighbor_dist: float, max_neighbors: int = 10):
         self.kw = dict(radius=radius, time_horizon=time_horizon, dt=dt, v_max=v_max, neighbor_dist=neighbor_dist, max_neighbors=max_neighbors)
+        self.v_max = v_max
         self.sensing_range = neighbor_dist
+
+    def set_speed_cap(self, v_cap: float | None) -> None:
+        """ORCA plans velocities: it must know the phase's speed cap, or the cap undoes its choice."""
+        self.kw["v_max"] = self.v_max if v_cap is None else min(self.v_max, v_cap)
 
     def swarm(self, u_nom, pos, vel):
         from encircle.control.baselines import orca_filter

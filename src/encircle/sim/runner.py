@@ -200,8 +200,10 @@ def simulate(
         )
         if scn.method in ("apf", "leader-follower"):
             u_nom = baseline_formation(scn, m, u_nom, p_meas, v_meas, active, chi_p + rp, chi_v + rv, chi_a + ra, cfg.gamma1)
-        u = m.avoidance.swarm(u_nom, p_meas, v_meas)
         v_cap = scn.phases[book.phase].speed_cap_mps
+        if hasattr(m.avoidance, "set_speed_cap"):
+            m.avoidance.set_speed_cap(v_cap)
+        u = m.avoidance.swarm(u_nom, p_meas, v_meas)
         sp, capped = finalize(cfg, u, v_meas, m.yaw, v_cap)
         ctl_time[k] = time.perf_counter() - c0
         # distances of the current true state (full rate)

@@ -319,6 +319,15 @@ def run_swarm(cfg: SwarmRun, progress=None) -> dict:
         if failed:
             first = next(iter(failed))
             raise RuntimeError(f"process(es) failed {failed}:\n{_tail(logs / (first + '.log'))}")
+    except KeyboardInterrupt:
+        _stop_children(procs)
+        broker.close()
+        shutil.rmtree(run, ignore_errors=True)
+        raise
+    except BaseException as exc:
+        _stop_children(procs)
+        broker.close()
+        raise RuntimeError(f"swarm run failed ({exc}); its files (logs, recording, broker config) are in {run}") from exc
     finally:
         _stop_children(procs)
         broker.close()
