@@ -163,3 +163,31 @@ def test_cli_run_writes_every_output(tmp_path):
     header = (out / "timeseries.csv").read_text().splitlines()[0]
     assert "n_m" in header and "vn_mps" in header and "roll_rad" in header and "track_err_m" in header
     assert (out / "animation.gif").read_bytes()[:3] == b"GIF"
+
+
+def test_formation_change_phases_and_rotating_circle():
+    """Two phases: a rotating circle, then a line abreast behind the moving target (heading-relative),
+    re-assigned optimally at the switch; the feed-forward keeps the rotating formation error small."""
+    d = {
+        "name": "phases", "seed": 2, "duration_s": 50.0, "vehicle": {"model": "point_mass"},
+        "control": {"gains": "auto"},
+        "noise": {"position_sigma_m": [0, 0], "velocity_sigma_mps": 0},
+        "targets": [{"id": "T", "trajectory": {"type": "constant_velocity", "start_m": [0, 0], "velocity_mps": [0.0, 0.0]}}],
+        "agents": [{"id": f"a{i}", "start_m": [-6.0, 3.0 * i - 4.5], "altitude_m": 5.0} for i in range(4)],
+        "groups": [{"id": "G", "target": "T", "agents": [f"a{i}" for i in range(4)], "topology": "complete"}],
+        "phases": [
+            {"t_start_s": 0, "assignment": "optimal", "formations": {"G": {"type": "circle", "radius_m": 4.0, "rotation_deg_s": 6.0}}},
+            {"t_start_s": 25, "assignment": "optimal", "formations": {"G": {"type": "line_behind", "distance_m": 4.0, "spacing_m": 3.0}}},
+        ],
+    }
+    from encircle.config.scenario import load_scenario_dict
+
+    res = simulate(load_scenario_dict(d))
+    log = res.log
+    p0 = (log.t > 18) & (log.t < 25)
+    assert log.track_err[p0].max() < 0.05  # rotating circle tracked (feed-forward of ϱ̇_iv)
+    assert log.phase[-1] == 1
+    assert log.track_err[-1].max() < 0.05
+    # line behind a target heading north (initial heading 0): every slot is south of the target
+    assert np.all(log.slot[-1, :, 0] < log.target_pos[-1, 0, 0] - 3.9)
+    assert res.min_distance_m > 1.3

@@ -14,7 +14,7 @@ An ``Agent`` has its own vehicle model (software in the loop, N = 1) and, every 
 4. advances its vehicle model by one period.
 
 Timing. *Free-running*: period k starts at wall time ``t0 + kT``; the state is stamped with that time; the
-agent waits ``gather_s`` (10 ms) for the neighbours' period-k states, then evaluates the law for
+agent waits ``gather_s`` (20 ms) for the neighbours' period-k states, then evaluates the law for
 ``t0 + kT`` (a neighbour whose newest state is older is extrapolated by its velocity for its age).
 *Lockstep*: period k is evaluated only when every neighbour's period-k state (sequence number k) has
 arrived (a barrier keyed by sequence number; the state is re-sent every 0.2 s while waiting); with zero
@@ -101,7 +101,7 @@ class AgentOptions:
     geofence_max_alt_m: float = 60.0
     return_speed_mps: float = 2.0
     land_speed_mps: float = 0.5
-    gather_s: float = 0.010  # free-running: wait this long for the neighbours' states of the period
+    gather_s: float = 0.020  # free-running: wait this long for the neighbours' states of the period
     resend_s: float = 0.2  # lockstep: re-send the own state while waiting this long
     lockstep_timeout_s: float = 20.0
     avoid_scope: str = "swarm"  # swarm: every other agent's topic; group: group members + consensus in-neighbours
