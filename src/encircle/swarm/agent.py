@@ -178,6 +178,10 @@ class Agent:
         if not 0 <= i < m.n:
             raise ValueError(f"agent index {i} out of range (scenario has {m.n} agents)")
         self.name = m.ids[i]
+        method = getattr(scn, "method", "proposed")
+        if method in ("apf", "leader-follower"):
+            raise ValueError(f"method {method!r}: the distributed agent runs the consensus law (Eq. 12) with an "
+                             "avoidance filter (proposed, hooke-continuous, orca, cbf); apf/leader-follower are simulator-only")
         self.tr = transport
         self.clock = transport.clock
         self.T = scn.control.period_s
@@ -494,6 +498,8 @@ class Agent:
             u_nom = nominal_command(cfg, P, V, z_ref, hunter, m.kp[i : i + 1], m.kv[i : i + 1], m.pin[i : i + 1],
                                     rp[i : i + 1], rv[i : i + 1], ra[i : i + 1], chi_p, chi_v, chi_a, edges, hold)
             av = np.nonzero(fresh)[0]
+            if hasattr(m.avoidance, "set_speed_cap"):
+                m.avoidance.set_speed_cap(v_cap)
             u = m.avoidance.edges(u_nom, P, V, np.zeros(len(av), np.intp), view.pos[av], view.vel[av])
             sp, capped = finalize(cfg, u, V, m.yaw[i : i + 1], v_cap)
             limited = int(sp.limited[0]) + 8 * int(capped[0])
