@@ -283,3 +283,9 @@ def compare(
         _fail(str(exc))
     out.print((out_dir / "comparison.md").read_text())
     out.print(f"results in {out_dir} (comparison.csv, comparison.md, stats.json, trials.csv, fig9.png)")
+
+
+# distributed swarm over MQTT: agent, ground, swarm, replay
+from encircle.cli.swarm_cmds import register as _register_swarm  # noqa: E402
+
+_register_swarm(app)

@@ -43,7 +43,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Iterable, Mapping
 
-from .messages import swarm_prefix
+from .messages import MAX_AGENT_ID, swarm_prefix
 
 GROUND_STATION_USER = "ground-station"
 INSTALL_HINT = "mosquitto is not on PATH; install it with `apt-get install mosquitto` (Debian/Ubuntu)"
@@ -125,7 +125,9 @@ def acl_text(swarm: str, agents: Iterable[AgentSpec], ground_station: bool = Tru
             lines.append(f"topic read {p}/cmd/group/{a.group}")
         lines.append("")
     if ground_station:
-        lines += [f"user {GROUND_STATION_USER}", f"topic read {p}/#", f"topic write {p}/cmd/#", ""]
+        # the ground station publishes commands and its heartbeat status (reserved id MAX_AGENT_ID)
+        lines += [f"user {GROUND_STATION_USER}", f"topic read {p}/#", f"topic write {p}/cmd/#",
+                  f"topic write {p}/status/{MAX_AGENT_ID}", ""]
     return "\n".join(lines)
 
 

@@ -167,19 +167,6 @@ def _pdeathsig():  # runs in the child before exec: die with the launcher
         pass
 
 
-def allow_heartbeat(setup) -> None:
-    """The ACL of ``generate_swarm_config`` lets the ground station write only commands; it also publishes
-    its heartbeat on ``status/<GS_HEARTBEAT_ID>`` (agents may read ``status/+`` already)."""
-    if not setup.secure or setup.acl_path is None:
-        return
-    p = swarm_prefix(setup.swarm)
-    text = setup.acl_path.read_text()
-    line = f"topic write {p}/cmd/#"
-    extra = f"topic write {p}/status/{GS_HEARTBEAT_ID}"
-    if extra not in text:
-        setup.acl_path.write_text(text.replace(line, f"{line}\n{extra}", 1))
-
-
 @dataclass
 class SwarmRun:
     scenario: Scenario
@@ -247,7 +234,6 @@ def run_swarm(cfg: SwarmRun, progress=None) -> dict:
     specs = [AgentSpec(i, Role.HUNTER if m.hunter[i] else Role.RECON, int(m.group_of[i]) if m.group_of[i] >= 0 else None)
              for i in range(m.n)]
     setup = generate_swarm_config(run / "broker", cfg.swarm, specs, secure=cfg.secure, tls=cfg.tls)
-    allow_heartbeat(setup)
     url = f"{'mqtts' if cfg.tls else 'mqtt'}://127.0.0.1:{setup.port}"
     common = ["--scenario", str(scn_path), "--broker", url, "--swarm", cfg.swarm, "--start-file", str(run / "start.json")]
     if cfg.secure:
