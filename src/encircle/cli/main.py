@@ -289,3 +289,49 @@ def compare(
 from encircle.cli.swarm_cmds import register as _register_swarm  # noqa: E402
 
 _register_swarm(app)
+
+
+@app.command()
+def locate(
+    telemetry: Path = typer.Option(..., "--telemetry", help="CSV: time_s, lat_deg, lon_deg, alt_m, roll_deg, pitch_deg, yaw_deg"),
+    camera: Path = typer.Option(..., "--camera", help="camera YAML (size, intrinsics or hfov_deg, dist, tilt_deg, ...)"),
+    frames: Optional[Path] = typer.Option(None, "--frames", help="folder of frames named with their time stamp in seconds"),
+    video: Optional[Path] = typer.Option(None, "--video", help="video file"),
+    model: Optional[Path] = typer.Option(None, "--model", help="YOLOv5-format ONNX (default: the shipped model)"),
+    out_dir: Path = typer.Option(Path("results/locate"), "--out", "-o"),
+    fps: Optional[float] = typer.Option(None, help="time frames by order at this rate instead of by file name"),
+    t0: float = typer.Option(0.0, help="time of the first frame when timing by order"),
+    origin: Optional[str] = typer.Option(None, help="NED origin 'lat,lon,alt' (default: first telemetry fix at --ground-alt)"),
+    ground_alt: float = typer.Option(0.0, "--ground-alt", help="ellipsoidal altitude of the ground plane (m)"),
+    max_gap: float = typer.Option(0.1, "--max-gap", help="largest telemetry gap a frame may fall into (s)"),
+    conf: float = typer.Option(0.25, help="detector confidence threshold"),
+):
+    """Detect, localize (Eqs. 37-41) and track targets in real frames with telemetry: detections.csv, tracks.csv, frames/."""
+    from encircle.perception.locate import LocateError, locate as run_locate
+
+    org = None
+    if origin:
+        try:
+            org = tuple(float(x) for x in origin.split(","))
+            assert len(org) == 3
+        except (ValueError, AssertionError):
+            _fail(f"--origin {origin!r}: expected 'lat,lon,alt'")
+    try:
+        from encircle.perception.locate import load_camera, load_telemetry
+
+        load_camera(camera)
+        load_telemetry(telemetry)
+        from encircle.perception.yolo_onnx import YoloOnnxDetector, default_model_path
+
+        mpath = model or default_model_path()
+        try:
+            det = YoloOnnxDetector(mpath, conf_thres=conf)
+        except FileNotFoundError as exc:
+            _fail(str(exc))
+        with _progress() as prog:
+            task = prog.add_task("locating", total=None)
+            res = run_locate(out_dir, telemetry, camera, det, frames=frames, video=video, fps=fps, t0=t0, origin=org,
+                             ground_alt_m=ground_alt, max_gap_s=max_gap, progress=lambda i, n: prog.update(task, completed=i, total=n))
+    except LocateError as exc:
+        _fail(str(exc))
+    out.print(f"{res['frames']} frames, {res['detections']} detections, {res['tracks']} track(s) → {out_dir} (detections.csv, tracks.csv, frames/)")
