@@ -1,0 +1,227 @@
+"""Numba kernels for Eq. 5 (Hooke's law with damping, DESIGN §3.2): pair search by a spatial hash
+and the summed pair force, plus the edge-list form.
+
+Pair search
+-----------
+Cells of side ``h = Rc``. Agent i lies in the integer cell ``c_i = floor(p_i / h)`` (3-D). The cell
+is *hashed* into a table of ``T = 2^k ≥ 2N`` buckets::
+
+    key(c) = (c_x·73856093 ⊕ c_y·19349663 ⊕ c_z·83492791) mod T        (Teschner et al. 2003)
+
+and the agents are sorted by key with a counting sort (O(N + T)), giving each bucket a contiguous
+run of agents. For agent i, the 27 cells around ``c_i`` are hashed and their buckets scanned; an
+agent j of a bucket is a candidate only if its cell equals the cell being visited (two cells can
+share a bucket; without the check a bucket hit by two of the 27 cells would be counted twice).
+Memory is O(N) whatever the swarm's extent: there is no dense grid over the bounding box, so a
+swarm that spreads out (or a few agents far away) costs nothing extra.
+
+Each unordered pair is evaluated once (j after i in the sorted order) and applied to both agents,
+``u_ji = −u_ij`` (the pair term is odd), as :func:`encircle.control.avoidance.hooke_swarm` does.
+The work runs in sorted order on copies of the positions/velocities so neighbours are close in
+memory.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+FORM_PAPER = 0
+FORM_CONTINUOUS = 1
+
+_P1 = np.int64(73856093)
+_P2 = np.int64(19349663)
+_P3 = np.int64(83492791)
+
+
+def form_code(form: str) -> int:
+    if form == "paper":
+        return FORM_PAPER
+    if form == "continuous":
+        return FORM_CONTINUOUS
+    raise ValueError(f"unknown Hooke form {form!r}")
+
+
+@njit(cache=True, inline="always")
+def _pair_term(px, py, pz, vx, vy, vz, Rc, Rs, alpha, beta, form, min_gap, out):
+    """u_ij for p_ji = (px, py, pz), v_ji = (vx, vy, vz); writes out[0:3]; returns False if d > Rc or d = 0.
+    Same arithmetic as :func:`encircle.control.avoidance.hooke_pair_terms`."""
+    d = math.sqrt(px * px + py * py + pz * pz)
+    if not (d <= Rc and d > 0.0):
+        return False
+    nx, ny, nz = px / d, py / d, pz / d
+    ddot = nx * vx + ny * vy + nz * vz
+    gap = d - Rs
+    if gap < min_gap:
+        gap = min_gap
+    spring = alpha / (gap * gap)
+    fade = 1.0
+    if form == 1:
+        spring = spring - alpha / ((Rc - Rs) * (Rc - Rs))
+        fade = (Rc - d) / (Rc - Rs)
+        if fade < 0.0:
+            fade = 0.0
+        elif fade > 1.0:
+            fade = 1.0
+    out[0] = -spring * nx
+    out[1] = -spring * ny
+    out[2] = -spring * nz
+    if ddot <= 0.0:
+        b = beta * fade
+        out[0] += b * vx
+        out[1] += b * vy
+        out[2] += b * vz
+    return True
+
+
+@njit(cache=True)
+def _table_size(n):
+    T = 16
+    while T < 2 * n:
+        T *= 2
+    return T
+
+
+@njit(cache=True)
+def build_cell_hash(pos, h):
+    """Sort agents by hashed cell key. Returns (order, cells_sorted (N,3) int64, start (T+1,), T)."""
+    N = pos.shape[0]
+    T = _table_size(N)
+    mask = np.int64(T - 1)
+    inv = 1.0 / h
+    cells = np.empty((N, 3), dtype=np.int64)
+    keys = np.empty(N, dtype=np.int64)
+    count = np.zeros(T + 1, dtype=np.int64)
+    for i in range(N):
+        cx = np.int64(math.floor(pos[i, 0] * inv))
+        cy = np.int64(math.floor(pos[i, 1] * inv))
+        cz = np.int64(math.floor(pos[i, 2] * inv))
+        cells[i, 0] = cx
+        cells[i, 1] = cy
+        cells[i, 2] = cz
+        k = ((cx * _P1) ^ (cy * _P2) ^ (cz * _P3)) & mask
+        keys[i] = k
+        count[k + 1] += 1
+    for k in range(T):
+        count[k + 1] += count[k]
+    start = count.copy()
+    fill = count[:T].copy()
+    order = np.empty(N, dtype=np.int64)
+    for i in range(N):
+        k = keys[i]
+        order[fill[k]] = i
+        fill[k] += 1
+    cells_sorted = np.empty((N, 3), dtype=np.int64)
+    for s in range(N):
+        i = order[s]
+        cells_sorted[s, 0] = cells[i, 0]
+        cells_sorted[s, 1] = cells[i, 1]
+        cells_sorted[s, 2] = cells[i, 2]
+    return order, cells_sorted, start, T
+
+
+@njit(cache=True)
+def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap):
+    """Σ_j u_ij for every agent, pairs within Rc found by the spatial hash. Returns (N, 3) and the
+    number of pairs within Rc."""
+    N = pos.shape[0]
+    out = np.zeros((N, 3))
+    if N < 2:
+        return out, 0
+    order, cells, start, T = build_cell_hash(pos, Rc)
+    mask = np.int64(T - 1)
+    P = np.empty((N, 3))
+    V = np.empty((N, 3))
+    for s in range(N):
+        i = order[s]
+        for a in range(3):
+            P[s, a] = pos[i, a]
+            V[s, a] = vel[i, a]
+    acc = np.zeros((N, 3))
+    u = np.empty(3)
+    npairs = 0
+    for s in range(N):
+        cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    qx, qy, qz = cx + dx, cy + dy, cz + dz
+                    k = ((qx * _P1) ^ (qy * _P2) ^ (qz * _P3)) & mask
+                    b0 = start[k]
+                    b1 = start[k + 1]
+                    if b1 <= s:  # the whole bucket precedes s: those pairs were done from the other side
+                        continue
+                    if b0 <= s:
+                        b0 = s + 1
+                    for t in range(b0, b1):
+                        if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
+                            continue
+                        if _pair_term(P[t, 0] - P[s, 0], P[t, 1] - P[s, 1], P[t, 2] - P[s, 2],
+                                      V[t, 0] - V[s, 0], V[t, 1] - V[s, 1], V[t, 2] - V[s, 2],
+                                      Rc, Rs, alpha, beta, form, min_gap, u):
+                            npairs += 1
+                            for a in range(3):
+                                acc[s, a] += u[a]
+                                acc[t, a] -= u[a]
+    for s in range(N):
+        i = order[s]
+        for a in range(3):
+            out[i, a] = acc[s, a]
+    return out, npairs
+
+
+@njit(cache=True)
+def pairs_within_kernel(pos, radius):
+    """All unordered pairs (i, j), i < j, with |p_i − p_j| ≤ radius (any order of rows), via the hash."""
+    N = pos.shape[0]
+    if N < 2:
+        return np.empty((0, 2), dtype=np.int64)
+    order, cells, start, T = build_cell_hash(pos, radius)
+    mask = np.int64(T - 1)
+    r2 = radius * radius
+    cap = 4 * N + 16
+    res = np.empty((cap, 2), dtype=np.int64)
+    n = 0
+    for s in range(N):
+        i = order[s]
+        cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    qx, qy, qz = cx + dx, cy + dy, cz + dz
+                    k = ((qx * _P1) ^ (qy * _P2) ^ (qz * _P3)) & mask
+                    b0 = max(start[k], s + 1)
+                    for t in range(b0, start[k + 1]):
+                        if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
+                            continue
+                        j = order[t]
+                        ddx = pos[j, 0] - pos[i, 0]
+                        ddy = pos[j, 1] - pos[i, 1]
+                        ddz = pos[j, 2] - pos[i, 2]
+                        if ddx * ddx + ddy * ddy + ddz * ddz <= r2:
+                            if n == cap:
+                                cap *= 2
+                                new = np.empty((cap, 2), dtype=np.int64)
+                                new[:n] = res[:n]
+                                res = new
+                            res[n, 0] = min(i, j)
+                            res[n, 1] = max(i, j)
+                            n += 1
+    return res[:n].copy()
+
+
+@njit(cache=True)
+def hooke_edges_kernel(recv, own_pos, own_vel, nb_pos, nb_vel, Rc, Rs, alpha, beta, form, min_gap, n_receivers):
+    """Edge-list form (:func:`encircle.control.avoidance.hooke_pair_accel`): Σ over received neighbours."""
+    out = np.zeros((n_receivers, 3))
+    u = np.empty(3)
+    for e in range(recv.shape[0]):
+        r = recv[e]
+        if _pair_term(nb_pos[e, 0] - own_pos[r, 0], nb_pos[e, 1] - own_pos[r, 1], nb_pos[e, 2] - own_pos[r, 2],
+                      nb_vel[e, 0] - own_vel[r, 0], nb_vel[e, 1] - own_vel[r, 1], nb_vel[e, 2] - own_vel[r, 2],
+                      Rc, Rs, alpha, beta, form, min_gap, u):
+            for a in range(3):
+                out[r, a] += u[a]
+    return out
