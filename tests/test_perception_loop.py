@@ -89,3 +89,22 @@ def test_paper_localize_track_meets_table_3_targets():
         assert lo["filtered_mean_m"] < lo["raw_mean_m"]
         assert x["mean_tracking_error_m"] is not None and x["mean_tracking_error_m"] <= 0.2960
     assert mt["min_distance_m"] > 1.3 and mt["collisions"] == 0
+
+
+from encircle.perception.yolo_onnx import default_model_path  # noqa: E402
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not default_model_path().exists(), reason="shipped YOLOv5s model not built yet (scripts/train_detector.py)")
+def test_paper_localize_track_with_rendered_frames_and_yolo_for_one_group():
+    """The full path for group G2: synthetic camera renders r2's frames, YOLOv5s detects, localize, filter, encircle."""
+    over = {"duration_s": 20.0, "vehicle.model": "point_mass", "perception.detector": "yolo",
+            "perception.yolo": {"sources": ["r2"], "every_n": 10}, "perception.frames_to_save": 0}
+    res = simulate(load_scenario("paper-localize-track", over))
+    mt = compute_metrics(res)
+    g2 = next(g for g in mt["groups"] if g["group"] == "G2")
+    assert g2["localization"]["n_measurements"] >= 20  # r2's YOLO detections of V2
+    assert "r2" in g2["localization"]["sources"]
+    assert g2["localization"]["filtered_mean_m"] < 0.5
+    assert g2["encirclement_time_s"] is not None
+    assert mt["collisions"] == 0

@@ -151,7 +151,7 @@ def test_cli_run_writes_every_output(tmp_path):
     r = CliRunner().invoke(app, ["run", "paper-encircle-5v1", "--out", str(out), "--set", "duration_s=6", "--set", "vehicle.model=point_mass"])
     assert r.exit_code == 0, r.output
     names = {p.name for p in out.iterdir()}
-    for f in ["metrics.json", "timeseries.csv", "targets.csv", "distance.csv", "trajectories.png", "speeds.png",
+    for f in ["metrics.json", "timeseries.csv", "targets.csv", "distance.csv", "pair_min_distance.csv", "trajectories.png", "speeds.png",
               "tracking_error.png", "attitude.png", "min_distance.png", "animation.gif"]:
         assert f in names, f
     m = json.loads((out / "metrics.json").read_text())

@@ -58,7 +58,34 @@ def write_timeseries(res: SimResult, folder: Path) -> list[Path]:
         mins = log.nn_dist.min(axis=1) if N > 1 else np.full(K, np.nan)
         for k in range(K):
             w.writerow([f"{log.t[k]:.3f}", f"{mins[k]:.6g}"])
-    return [p1, p2, p3]
+    p4 = folder / "pair_min_distance.csv"
+    write_pair_minima(res, p4)
+    return [p1, p2, p3, p4]
+
+
+def write_pair_minima(res: SimResult, path: Path, radius: float | None = None) -> None:
+    """Per pair of quadrotors that ever came within ``radius`` (default 2 Rc): the minimum 3-D distance
+    and when it happened (pairs found with a k-d tree per logged period, not all N² pairs)."""
+    from scipy.spatial import cKDTree
+
+    log, m = res.log, res.mission
+    radius = radius or 2 * m.scenario.avoidance.Rc_m
+    best: dict[tuple[int, int], tuple[float, float]] = {}
+    for k in range(len(log.t)):
+        P = log.pos[k]
+        pairs = cKDTree(P).query_pairs(radius, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+        for (i, j), dd in zip(pairs, d):
+            key = (int(i), int(j))
+            if key not in best or dd < best[key][0]:
+                best[key] = (float(dd), float(log.t[k]))
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["agent_a", "agent_b", "min_distance_m", "t_s"])
+        for (i, j), (dd, t) in sorted(best.items(), key=lambda kv: kv[1][0]):
+            w.writerow([m.ids[i], m.ids[j], f"{dd:.4f}", f"{t:.3f}"])
 
 
 def write_perception_csv(res: SimResult, folder: Path) -> list[Path]:

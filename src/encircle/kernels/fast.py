@@ -1,0 +1,174 @@
+"""Python-facing wrappers of the numba kernels, with the reference modules' signatures."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from encircle.control.attitude import AttitudeSetpoint
+from encircle.control.avoidance import HookeParams
+from encircle.control.filters import HookeFilter
+from encircle.control.law import ConsensusEdges, LawConfig
+from encircle.dynamics.base import StepInfo, SwarmState
+from encircle.dynamics.rigid_body import RigidBody, RigidBodyParams
+from encircle.frames import GRAVITY
+from encircle.kernels.attitude import finalize_kernel
+from encircle.kernels.consensus import consensus_kernel, nominal_kernel
+from encircle.kernels.hooke import form_code, hooke_edges_kernel, hooke_swarm_kernel, pairs_within_kernel
+from encircle.kernels.rigid_body import rigid_body_kernel
+
+_Z3 = np.zeros((1, 3))
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _hp(prm: HookeParams):
+    return float(prm.Rc), float(prm.Rs), float(prm.alpha), float(prm.beta), form_code(prm.form), float(prm.min_gap)
+
+
+# ------------------------------------------------------------------------------------- avoidance
+def fast_hooke_swarm(pos, vel, prm: HookeParams) -> np.ndarray:
+    """:func:`encircle.control.avoidance.hooke_swarm` (pairs found by the spatial hash)."""
+    out, _ = hooke_swarm_kernel(_f64(pos), _f64(vel), *_hp(prm))
+    return out
+
+
+def fast_pairs_within(pos, radius: float) -> np.ndarray:
+    """:func:`encircle.control.avoidance.pairs_within` (rows sorted lexicographically)."""
+    p = pairs_within_kernel(_f64(pos), float(radius))
+    if len(p):
+        p = p[np.lexsort((p[:, 1], p[:, 0]))]
+    return p.astype(np.intp)
+
+
+def fast_hooke_pair_accel(recv, own_pos, own_vel, nb_pos, nb_vel, prm: HookeParams, n_receivers: int) -> np.ndarray:
+    """:func:`encircle.control.avoidance.hooke_pair_accel`."""
+    recv = np.ascontiguousarray(recv, dtype=np.int64)
+    if recv.size == 0:
+        return np.zeros((n_receivers, 3))
+    return hooke_edges_kernel(recv, _f64(own_pos), _f64(own_vel), _f64(nb_pos), _f64(nb_vel), *_hp(prm), int(n_receivers))
+
+
+class FastHookeFilter(HookeFilter):
+    """:class:`encircle.control.filters.HookeFilter` with the numba kernels (same numbers, same name)."""
+
+    name = "hooke"
+
+    def swarm(self, u_nom, pos, vel):
+        return u_nom + self.gamma2 * fast_hooke_swarm(pos, vel, self.params)
+
+    def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel):
+        return u_nom + self.gamma2 * fast_hooke_pair_accel(recv, own_pos, own_vel, nb_pos, nb_vel, self.params, len(own_pos))
+
+
+# ------------------------------------------------------------------------------------- consensus
+def fast_consensus_accel(own_pos, own_vel, own_rho_p, own_rho_v, own_rho_a, kp, kv, g, chi_p, chi_v, recv, w, nb_pos, nb_vel,
+                         nb_rho_p, nb_rho_v, chi_a=None) -> np.ndarray:
+    """:func:`encircle.control.consensus.consensus_accel`."""
+    recv = np.ascontiguousarray(recv, dtype=np.int64)
+    src = np.arange(len(recv), dtype=np.int64)
+    use_a = chi_a is not None
+    nb = [_f64(x).reshape(-1, 3) for x in (nb_pos, nb_vel, nb_rho_p, nb_rho_v)]
+    return consensus_kernel(_f64(own_pos), _f64(own_vel), _f64(own_rho_p), _f64(own_rho_v), _f64(own_rho_a), _f64(kp), _f64(kv),
+                            _f64(g), _f64(chi_p), _f64(chi_v), recv, src, _f64(w), *nb, _f64(chi_a) if use_a else _Z3, use_a)
+
+
+def fast_nominal_command(cfg: LawConfig, pos, vel, z_ref, hunter, kp, kv, pin, rho_p, rho_v, rho_a, chi_p, chi_v, chi_a,
+                         edges: ConsensusEdges | None, hold_pos, hold_vel=None, *, src=None, recv=None, w=None) -> np.ndarray:
+    """:func:`encircle.control.law.nominal_command`.
+
+    Either ``edges`` (neighbour states per edge, as the reference takes them) or, for a perfect
+    transport, ``edges=None`` with ``recv, src, w``: the neighbour states are then read from the
+    swarm's own arrays (no gathers).
+    """
+    use_a = bool(cfg.accel_feedforward)
+    pos, vel, rho_p, rho_v = _f64(pos), _f64(vel), _f64(rho_p), _f64(rho_v)
+    if edges is not None:
+        recv = np.ascontiguousarray(edges.recv, dtype=np.int64)
+        src = np.arange(len(recv), dtype=np.int64)
+        w = edges.w
+        tables = [_f64(x).reshape(-1, 3) for x in (edges.nb_pos, edges.nb_vel, edges.nb_rho_p, edges.nb_rho_v)]
+    else:
+        recv = np.ascontiguousarray(recv, dtype=np.int64)
+        src = np.ascontiguousarray(src, dtype=np.int64)
+        tables = [pos, vel, rho_p, rho_v]
+    use_hv = hold_vel is not None
+    return nominal_kernel(
+        float(cfg.gamma1), float(cfg.alt_kp), float(cfg.alt_kv), float(cfg.hold_kp), float(cfg.hold_kv), pos, vel, _f64(z_ref),
+        np.ascontiguousarray(hunter, dtype=np.bool_), _f64(kp), _f64(kv), _f64(pin), rho_p, rho_v, _f64(rho_a), _f64(chi_p),
+        _f64(chi_v), _f64(chi_a) if use_a else _Z3, use_a, recv, src, _f64(w), *tables, _f64(hold_pos),
+        _f64(hold_vel) if use_hv else _Z3, use_hv,
+    )
+
+
+# ------------------------------------------------------------------------------------- finalize
+def fast_finalize(cfg: LawConfig, U, vel, yaw, v_cap: float | None, horizon: float = 0.4,
+                  min_thrust_frac: float = 0.1) -> tuple[AttitudeSetpoint, np.ndarray]:
+    """:func:`encircle.control.law.finalize` (defaults of ``speed_capped_accel`` / ``accel_to_attitude``)."""
+    U = _f64(U)
+    yaw = np.ascontiguousarray(np.broadcast_to(np.asarray(yaw, dtype=float), U.shape[:1]))
+    roll, pitch, yaw_o, thrust, accel, flags, capped = finalize_kernel(
+        U, _f64(vel), yaw, float(cfg.a_max), float(cfg.period), 0.0 if v_cap is None else float(v_cap), v_cap is not None,
+        float(horizon), float(cfg.mass), float(cfg.max_tilt), 0.0 if cfg.max_thrust is None else float(cfg.max_thrust),
+        cfg.max_thrust is not None, float(min_thrust_frac), float(GRAVITY),
+    )
+    return AttitudeSetpoint(roll=roll, pitch=pitch, yaw=yaw_o, thrust=thrust, accel=accel, limited=flags), capped
+
+
+# ------------------------------------------------------------------------------------- vehicle
+class FastRigidBody(RigidBody):
+    """:class:`encircle.dynamics.rigid_body.RigidBody` with the numba kernel (same state, clocks, numbers)."""
+
+    name = "rigid_body"
+
+    def __init__(self, params: RigidBodyParams = RigidBodyParams()):
+        super().__init__(params)
+
+    def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
+        dt = self.p.dt
+        n_steps = int(round(T / dt))
+        if abs(n_steps * dt - T) > 1e-9:
+            raise ValueError(f"physics dt {dt} must divide the control period {T}")
+        N = state.n
+        if self._thrust is None or len(self._thrust) != N:
+            self._thrust = np.full(N, self.mass * GRAVITY)
+            self._torque = np.zeros((N, 3))
+            self._last_att = state.euler[:, :2].copy()
+        P, V, E, W, F, TQ, LA, max_step = rigid_body_kernel(
+            _f64(state.pos), _f64(state.vel), _f64(state.euler), _f64(state.omega), _f64(self._thrust), _f64(self._torque),
+            _f64(self._last_att), _f64(np.broadcast_to(sp.roll, (N,))), _f64(np.broadcast_to(sp.pitch, (N,))),
+            _f64(np.broadcast_to(sp.yaw, (N,))), _f64(np.broadcast_to(sp.thrust, (N,))), n_steps, float(dt), int(self._k),
+            int(self.n_att), float(self.mass), _f64(self.J), float(GRAVITY), float(self.p.motor_tau), float(self.p.att_omega),
+            float(self.p.att_zeta), float(self.p.max_rate),
+        )
+        self._k += n_steps
+        self._thrust, self._torque, self._last_att = F, TQ, LA
+        return SwarmState(P, V, E, W), StepInfo(max_attitude_step=max_step)
+
+
+# ------------------------------------------------------------------------------------- warm-up
+def warmup() -> float:
+    """Compile (or load from the on-disk cache) every kernel on a tiny input; returns the seconds taken."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 3, (6, 3))
+    vel = rng.normal(0, 1, (6, 3))
+    for form in ("paper", "continuous"):
+        prm = HookeParams(form=form)
+        fast_hooke_swarm(pos, vel, prm)
+        fast_hooke_pair_accel(np.array([0, 1]), pos, vel, pos[:2], vel[:2], prm, 6)
+    fast_pairs_within(pos, 2.2)
+    cfg = LawConfig(gamma1=1.0, alt_kp=-2.0, alt_kv=-2.5, accel_feedforward=False, a_max=6.0, period=0.05, mass=1.5,
+                    max_tilt=np.deg2rad(35.0), max_thrust=29.4)
+    z = np.zeros((6, 3))
+    o = np.ones(6)
+    e = ConsensusEdges(np.array([0, 1]), np.ones(2), pos[:2], vel[:2], z[:2], z[:2])
+    u = fast_nominal_command(cfg, pos, vel, pos[:, 2], np.ones(6, bool), -o, -o, o, z, z, z, z, z, z, e, pos, None)
+    fast_consensus_accel(pos, vel, z, z, z, -o, -o, o, z, z, e.recv, e.w, e.nb_pos, e.nb_vel, e.nb_rho_p, e.nb_rho_v, None)
+    sp, _ = fast_finalize(cfg, u, vel, np.zeros(6), 1.2)
+    fast_finalize(cfg, u, vel, np.zeros(6), None)
+    FastRigidBody().step(SwarmState.at_rest(pos), sp, 0.05)
+    return time.perf_counter() - t0

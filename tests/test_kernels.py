@@ -1,0 +1,196 @@
+"""The numba kernels compute the reference laws' numbers (issue 7): each within 1e-9 of the numpy code."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from encircle.control.attitude import accel_to_attitude  # noqa: E402
+from encircle.control.avoidance import HookeParams, hooke_pair_accel, hooke_swarm, pairs_within  # noqa: E402
+from encircle.control.consensus import consensus_accel  # noqa: E402
+from encircle.control.filters import AvoidanceFilter, HookeFilter  # noqa: E402
+from encircle.control.law import ConsensusEdges, LawConfig, finalize, nominal_command  # noqa: E402
+from encircle.dynamics.base import SwarmState, VehicleModel  # noqa: E402
+from encircle.dynamics.rigid_body import RigidBody, RigidBodyParams  # noqa: E402
+from encircle.kernels import (  # noqa: E402
+    FastHookeFilter,
+    FastRigidBody,
+    fast_consensus_accel,
+    fast_finalize,
+    fast_hooke_pair_accel,
+    fast_hooke_swarm,
+    fast_nominal_command,
+    fast_pairs_within,
+)
+
+TOL = 1e-9
+
+
+def _close(a, b, tol=TOL):
+    """|a − b| ≤ tol · max(1, |b|) elementwise (forces near Rs reach 10⁴ m/s²)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    err = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+    assert np.all(err <= tol), float(err.max())
+    return float(err.max()) if err.size else 0.0
+
+
+def swarm_state(rng, n, spread, n_close=10):
+    """Random swarm with a few very close pairs (inside Rs + min_gap, between Rs and Rc, coincident)."""
+    pos = rng.uniform(-spread, spread, (n, 3))
+    pos[:, 2] *= 0.2
+    for k in range(min(n_close, n // 2)):
+        i, j = 2 * k, 2 * k + 1
+        d = rng.choice([0.5, 1.29, 1.305, 1.6, 2.19, 2.2])
+        u = rng.normal(size=3)
+        pos[j] = pos[i] + d * u / np.linalg.norm(u)
+    if n > 30:
+        pos[-1] = pos[-2]  # coincident: no force, no NaN
+    vel = rng.normal(0, 1.5, (n, 3))
+    return pos, vel
+
+
+@pytest.mark.parametrize("form", ["paper", "continuous"])
+@pytest.mark.parametrize("n,spread", [(2, 1.0), (7, 2.0), (300, 12.0), (2000, 30.0)])
+def test_hooke_swarm_matches_reference(rng, form, n, spread):
+    prm = HookeParams(form=form)
+    pos, vel = swarm_state(rng, n, spread)
+    ref = hooke_swarm(pos, vel, prm)
+    got = fast_hooke_swarm(pos, vel, prm)
+    assert np.all(np.isfinite(got))
+    _close(got, ref)
+
+
+def test_hooke_swarm_far_apart_and_spread_out(rng):
+    """The hash has no grid over the bounding box: a swarm 10⁶ m wide costs O(N) memory and is exact."""
+    prm = HookeParams()
+    pos, vel = swarm_state(rng, 400, 10.0)
+    pos[::7] += rng.uniform(-1e6, 1e6, (len(pos[::7]), 3))
+    _close(fast_hooke_swarm(pos, vel, prm), hooke_swarm(pos, vel, prm))
+    pos2 = -pos  # negative cells
+    _close(fast_hooke_swarm(pos2, vel, prm), hooke_swarm(pos2, vel, prm))
+
+
+def test_pairs_within_matches_kdtree(rng):
+    pos, _ = swarm_state(rng, 1500, 25.0)
+    for r in (0.7, 2.2, 5.0):
+        ref = pairs_within(pos, r)
+        ref = ref[np.lexsort((ref[:, 1], ref[:, 0]))]
+        np.testing.assert_array_equal(fast_pairs_within(pos, r), ref)
+
+
+@pytest.mark.parametrize("form", ["paper", "continuous"])
+def test_hooke_edges_matches_reference(rng, form):
+    prm = HookeParams(form=form)
+    pos, vel = swarm_state(rng, 60, 3.0)
+    pairs = pairs_within(pos, 3.0)
+    recv = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    src = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    nb_p = pos[src] + rng.normal(0, 0.05, (len(src), 3))  # received states differ from truth
+    nb_v = vel[src]
+    ref = hooke_pair_accel(recv, pos, vel, nb_p, nb_v, prm, len(pos))
+    _close(fast_hooke_pair_accel(recv, pos, vel, nb_p, nb_v, prm, len(pos)), ref)
+    assert np.all(fast_hooke_pair_accel(np.empty(0, int), pos, vel, nb_p[:0], nb_v[:0], prm, 5) == 0)
+
+
+def test_fast_filter_is_an_avoidance_filter_and_matches(rng):
+    prm = HookeParams()
+    f, g = FastHookeFilter(prm, gamma2=0.7), HookeFilter(prm, gamma2=0.7)
+    assert isinstance(f, AvoidanceFilter) and f.name == g.name and f.sensing_range == g.sensing_range
+    pos, vel = swarm_state(rng, 200, 8.0)
+    u = rng.normal(size=(200, 3))
+    _close(f.swarm(u, pos, vel), g.swarm(u, pos, vel))
+    pairs = pairs_within(pos, prm.Rc)
+    recv, src = np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]]
+    # perfect transport: edges == swarm (the filter contract)
+    _close(f.edges(u, pos, vel, recv, pos[src], vel[src]), g.swarm(u, pos, vel))
+
+
+def _law_inputs(rng, n=50, hunters_frac=0.8, ff=False):
+    pos = rng.normal(0, 10, (n, 3))
+    vel = rng.normal(0, 1, (n, 3))
+    rp, rv, ra = rng.normal(0, 3, (n, 3)), rng.normal(0, 0.5, (n, 3)), rng.normal(0, 0.1, (n, 3))
+    chi_p, chi_v, chi_a = rng.normal(0, 5, (n, 3)), rng.normal(0, 1, (n, 3)), rng.normal(0, 0.2, (n, 3))
+    kp, kv = -rng.uniform(0.5, 2, n), -rng.uniform(0.5, 2, n)
+    pin = rng.uniform(0, 1, n) * (rng.uniform(size=n) < 0.6)
+    E = 4 * n
+    recv, src = rng.integers(0, n, E), rng.integers(0, n, E)
+    w = rng.uniform(0.1, 1.0, E)
+    hunter = rng.uniform(size=n) < hunters_frac
+    cfg = LawConfig(gamma1=0.9, alt_kp=-2.0, alt_kv=-2.5, accel_feedforward=ff, a_max=6.0, period=0.05, mass=1.5,
+                    max_tilt=np.deg2rad(35.0), max_thrust=2.0 * 1.5 * 9.80665)
+    return cfg, pos, vel, rp, rv, ra, chi_p, chi_v, chi_a, kp, kv, pin, recv, src, w, hunter
+
+
+@pytest.mark.parametrize("ff", [False, True])
+def test_consensus_and_nominal_match_reference(rng, ff):
+    cfg, pos, vel, rp, rv, ra, chi_p, chi_v, chi_a, kp, kv, pin, recv, src, w, hunter = _law_inputs(rng, ff=ff)
+    nbp, nbv = pos[src] + 0.01, vel[src]
+    ref = consensus_accel(pos, vel, rp, rv, ra, kp, kv, pin, chi_p, chi_v, recv, w, nbp, nbv, rp[src], rv[src], chi_a if ff else None)
+    got = fast_consensus_accel(pos, vel, rp, rv, ra, kp, kv, pin, chi_p, chi_v, recv, w, nbp, nbv, rp[src], rv[src], chi_a if ff else None)
+    _close(got, ref)
+    edges = ConsensusEdges(recv, w, pos[src], vel[src], rp[src], rv[src])
+    z_ref = pos[:, 2] + rng.normal(0, 1, len(pos))
+    hold_p, hold_v = rng.normal(0, 5, pos.shape), rng.normal(0, 1, pos.shape)
+    for hv in (None, hold_v):
+        ref = nominal_command(cfg, pos, vel, z_ref, hunter, kp, kv, pin, rp, rv, ra, chi_p, chi_v, chi_a, edges, hold_p, hv)
+        _close(fast_nominal_command(cfg, pos, vel, z_ref, hunter, kp, kv, pin, rp, rv, ra, chi_p, chi_v, chi_a, edges, hold_p, hv), ref)
+        # perfect-transport form: neighbour states read from the swarm arrays by src
+        got = fast_nominal_command(cfg, pos, vel, z_ref, hunter, kp, kv, pin, rp, rv, ra, chi_p, chi_v, chi_a, None, hold_p, hv,
+                                   recv=recv, src=src, w=w)
+        _close(got, ref)
+
+
+@pytest.mark.parametrize("v_cap", [None, 1.2])
+def test_finalize_matches_reference(rng, v_cap):
+    cfg = _law_inputs(rng)[0]
+    n = 4000
+    U = rng.normal(0, 6, (n, 3))
+    U[: n // 4] *= 0.1  # many within the limits
+    U[n // 4 : n // 4 + 50, 2] = -25.0  # thrust max
+    U[n // 4 + 50 : n // 4 + 100, 2] = 12.0  # thrust min
+    vel = rng.normal(0, 1.5, (n, 3))
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    sp_r, cap_r = finalize(cfg, U, vel, yaw, v_cap)
+    sp_f, cap_f = fast_finalize(cfg, U, vel, yaw, v_cap)
+    for k in ("roll", "pitch", "yaw", "thrust", "accel"):
+        _close(getattr(sp_f, k), getattr(sp_r, k))
+    np.testing.assert_array_equal(sp_f.limited, sp_r.limited)
+    np.testing.assert_array_equal(cap_f, cap_r)
+    assert set(np.unique(sp_r.limited)) >= {0, 1}
+    # no max_thrust
+    cfg2 = LawConfig(**{**cfg.__dict__, "max_thrust": None})
+    _close(fast_finalize(cfg2, U, vel, yaw, v_cap)[0].thrust, finalize(cfg2, U, vel, yaw, v_cap)[0].thrust)
+    # scalar yaw broadcasts as in accel_to_attitude
+    _close(fast_finalize(cfg, U, vel, 0.3, None)[0].roll, accel_to_attitude(np.clip(U, -1, 1), 0.3, 1.5, cfg.max_tilt, cfg.max_thrust).roll
+           if False else finalize(cfg, U, vel, 0.3, None)[0].roll)
+
+
+@pytest.mark.parametrize("params", [RigidBodyParams(), RigidBodyParams(dt=0.001, attitude_hz=200.0, motor_tau=0.03)])
+def test_rigid_body_matches_reference_over_periods(rng, params):
+    n = 40
+    ref, fast = RigidBody(params), FastRigidBody(params)
+    assert isinstance(fast, VehicleModel) and fast.name == ref.name
+    pos = rng.normal(0, 5, (n, 3))
+    s_ref = SwarmState.at_rest(pos, rng.uniform(-3, 3, n))
+    s_ref.vel[:] = rng.normal(0, 1, (n, 3))
+    s_ref.euler[:, :2] = rng.normal(0, 0.2, (n, 2))
+    s_ref.omega[:] = rng.normal(0, 0.5, (n, 3))
+    s_fast = s_ref.copy()
+    cfg = _law_inputs(rng)[0]
+    worst = 0.0
+    for period in range(4):  # 25 steps per period, attitude clock every 2 steps: phase alternates
+        U = rng.normal(0, 4, (n, 3))
+        sp, _ = finalize(cfg, U, s_ref.vel, s_ref.euler[:, 2], None)
+        s_ref, i_ref = ref.step(s_ref, sp, 0.05)
+        s_fast2, i_fast = fast.step(s_fast, sp, 0.05)
+        assert s_fast2 is not s_fast
+        s_fast = s_fast2
+        for k in ("pos", "vel", "euler", "omega"):
+            worst = max(worst, _close(getattr(s_fast, k), getattr(s_ref, k)))
+        _close(i_fast.max_attitude_step, i_ref.max_attitude_step)
+        _close(fast._thrust, ref._thrust)
+        _close(fast._torque, ref._torque)
+        assert fast._k == ref._k
+    fast.reset()
+    assert fast._k == 0 and fast._thrust is None
