@@ -20,6 +20,7 @@ from encircle.kernels import (  # noqa: E402
     fast_hooke_pair_accel,
     fast_hooke_swarm,
     fast_nominal_command,
+    fast_nearest_within,
     fast_pairs_within,
 )
 
@@ -77,6 +78,18 @@ def test_pairs_within_matches_kdtree(rng):
         ref = pairs_within(pos, r)
         ref = ref[np.lexsort((ref[:, 1], ref[:, 0]))]
         np.testing.assert_array_equal(fast_pairs_within(pos, r), ref)
+
+
+def test_nearest_within_matches_kdtree(rng):
+    from scipy.spatial import cKDTree
+
+    pos, _ = swarm_state(rng, 800, 20.0)
+    dd, ii = cKDTree(pos).query(pos, k=2)
+    nn, idx = fast_nearest_within(pos, 3.0)
+    near = dd[:, 1] <= 3.0
+    np.testing.assert_allclose(nn[near], dd[near, 1], rtol=0, atol=1e-12)
+    assert np.all(np.isinf(nn[~near])) and np.all(idx[~near] == -1)
+    assert nn.min() == pytest.approx(dd[:, 1].min(), abs=1e-12)
 
 
 @pytest.mark.parametrize("form", ["paper", "continuous"])
@@ -162,8 +175,10 @@ def test_finalize_matches_reference(rng, v_cap):
     cfg2 = LawConfig(**{**cfg.__dict__, "max_thrust": None})
     _close(fast_finalize(cfg2, U, vel, yaw, v_cap)[0].thrust, finalize(cfg2, U, vel, yaw, v_cap)[0].thrust)
     # scalar yaw broadcasts as in accel_to_attitude
-    _close(fast_finalize(cfg, U, vel, 0.3, None)[0].roll, accel_to_attitude(np.clip(U, -1, 1), 0.3, 1.5, cfg.max_tilt, cfg.max_thrust).roll
-           if False else finalize(cfg, U, vel, 0.3, None)[0].roll)
+    _close(fast_finalize(cfg, U, vel, 0.3, None)[0].roll, finalize(cfg, U, vel, 0.3, None)[0].roll)
+    sp = accel_to_attitude(U, 0.3, cfg.mass, cfg.max_tilt, cfg.max_thrust)  # finalize without caps = Eq. 36 alone
+    cfg3 = LawConfig(**{**cfg.__dict__, "a_max": 1e9})
+    _close(fast_finalize(cfg3, U, vel, 0.3, None)[0].accel, sp.accel)
 
 
 @pytest.mark.parametrize("params", [RigidBodyParams(), RigidBodyParams(dt=0.001, attitude_hz=200.0, motor_tau=0.03)])

@@ -88,6 +88,10 @@ def ground_cmd(
     lost_after: float = typer.Option(1.0, help="flag an agent lost after this much silence (s)"),
     lockstep: bool = typer.Option(False, help="the agents run in lockstep (record until every last state)"),
     faults: Optional[str] = typer.Option(None, help="fault plan (JSON) to note in the recording"),
+    web: bool = typer.Option(False, "--web", help="serve the live page (map, table, plots, commands)"),
+    port: int = typer.Option(8765, "--port", help="port of the page (--web)"),
+    web_host: str = typer.Option("127.0.0.1", "--web-host",
+                                 help="address of the page; another than the loopback only with --credentials (basic auth)"),
 ):
     """The ground station: monitor, command (with acks and retries), record every message."""
     from encircle.config.scenario import ScenarioError
@@ -97,8 +101,9 @@ def ground_cmd(
         rc = ground_main(scenario, broker, overrides=_sets(set_), swarm=swarm, credentials=credentials, ca_cert=ca_cert,
                          record=record, summary=summary, start_file=start_file, t0=t0, ready_file=ready_file,
                          duration_s=duration, commands=command, lost_after_s=lost_after, lockstep=lockstep,
-                         faults=json.loads(faults) if faults else None)
-    except (ScenarioError, ValueError, KeyError) as exc:
+                         faults=json.loads(faults) if faults else None,
+                         web={"host": web_host, "port": port} if web else None)
+    except (ScenarioError, ValueError, KeyError, OSError) as exc:
         _fail(str(exc))
     raise typer.Exit(rc)
 
@@ -119,6 +124,10 @@ def swarm_cmd(
     command: list[str] = typer.Option([], "--command", help="ground-station command T:KIND[:ADDRESS]"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG figures"),
     animation: bool = typer.Option(False, "--animation", help="also write the GIF"),
+    web: bool = typer.Option(False, "--web", help="the ground station serves the live page"),
+    port: int = typer.Option(8765, "--port", help="port of the page (--web)"),
+    web_host: str = typer.Option("127.0.0.1", "--web-host",
+                                 help="address of the page; another than the loopback implies --secure (basic auth)"),
 ):
     """A swarm over a real broker: mosquitto + ground station + one process per agent; same outputs as `run`."""
     from encircle.comms.broker import MosquittoNotFound, find_mosquitto
@@ -140,9 +149,17 @@ def swarm_cmd(
         _fail(str(exc))
     if tls and not secure:
         secure = True
+    ground_args = []
+    if web:
+        from encircle.web.server import is_loopback
+
+        if not is_loopback(web_host):
+            secure = True  # the page's basic auth uses the ground-station user's broker credentials
+        ground_args = ["--web", "--port", str(port), "--web-host", web_host]
+        typer.echo(f"ground station page: http://{web_host}:{port}/", err=True)
     out_dir = out_dir or Path("results") / f"{Path(scenario).stem}-swarm"
     cfg = SwarmRun(scn, out_dir, secure=secure, tls=tls, lockstep=lockstep, faults=faults, commands=command,
-                   plots=not no_plots, animation=animation)
+                   plots=not no_plots, animation=animation, ground_args=ground_args)
     typer.echo(f"swarm {scn.name}: {len(scn.agents)} agents + ground station over mosquitto "
                f"({'lockstep' if lockstep else 'free-running 20 Hz'}{', secure' if secure else ''}{', TLS' if tls else ''})", err=True)
     try:
@@ -154,20 +171,57 @@ def swarm_cmd(
 
 
 def replay_cmd(
-    record: Path = typer.Argument(..., help="a recording written by the ground station (*.encrec)"),
+    record: Path = typer.Argument(..., help="a recording written by the ground station (*.encrec); with --web also "
+                                            "a finished simulation's output folder (with timeseries.csv)"),
     out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/<record name>)"),
     agent_logs: Optional[Path] = typer.Option(None, help="folder with agent-K.npz logs (true states, attitudes)"),
     no_plots: bool = typer.Option(False, "--no-plots"),
     animation: bool = typer.Option(False, "--animation"),
+    web: bool = typer.Option(False, "--web", help="play it in the ground-station page instead (play, pause, speed, slider)"),
+    port: int = typer.Option(8765, "--port", help="port of the page (--web)"),
+    web_host: str = typer.Option("127.0.0.1", "--web-host", help="address of the page (another than the loopback: "
+                                                                  "--credentials, basic auth as the ground-station user)"),
+    credentials: Optional[str] = typer.Option(None, help="credentials.json (basic auth of the page beyond the loopback)"),
+    duration: Optional[float] = typer.Option(None, help="--web: serve this long (s); default: until Ctrl-C"),
 ):
-    """A recording -> the same metrics.json, time series and figures as a simulation."""
+    """A recording -> the same metrics.json, time series and figures as a simulation; --web: play it in the page."""
     from encircle.swarm.replay import replay
 
     if not record.exists():
         _fail(f"{record}: no such file")
+    if web:
+        _replay_web(record, port, web_host, agent_logs, credentials, duration)
+        return
+    if record.is_dir():
+        _fail(f"{record} is a folder: only --web plays an output folder")
     out_dir = out_dir or Path("results") / record.stem
     m = replay(record, out_dir, agent_logs=agent_logs, plots=not no_plots, animation=animation)
     _print(m, out_dir)
+
+
+def _replay_web(record: Path, port: int, web_host: str, agent_logs, credentials, duration) -> None:
+    import signal
+
+    from encircle.comms.broker import GROUND_STATION_USER
+    from encircle.swarm.agent import load_credentials
+    from encircle.web.replay import serve_replay
+    from encircle.web.server import is_loopback
+
+    auth = None
+    if not is_loopback(web_host):
+        pw = load_credentials(credentials, GROUND_STATION_USER) if credentials else None
+        if not pw:
+            _fail(f"--web-host {web_host}: beyond the loopback the page needs basic auth: --credentials credentials.json")
+        auth = (GROUND_STATION_USER, pw)
+    stop = {"flag": False}
+    signal.signal(signal.SIGTERM, lambda s, f: stop.__setitem__("flag", True))
+    try:
+        serve_replay(record, web_host, port, agent_logs=agent_logs, auth=auth, stop=lambda: stop["flag"],
+                     duration_s=duration, on_ready=lambda srv: typer.echo(f"replay page: {srv.url}", err=True))
+    except (ValueError, OSError, KeyError) as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        pass
 
 
 def _print(m: dict, out_dir: Path) -> None:

@@ -55,7 +55,8 @@ def accel_to_attitude(
     h = np.hypot(a[:, 0], a[:, 1])
     hmax = a[:, 2] * np.tan(max_tilt)
     tilt = h > hmax
-    scale = np.where(tilt, hmax / np.where(h > 0, h, 1.0), 1.0)
+    scale = np.ones_like(h)
+    scale[tilt] = hmax[tilt] / h[tilt]  # tilt implies h > hmax >= 0
     a[:, :2] *= scale[:, None]
     flags[tilt] |= LIMIT_TILT
     norm = np.linalg.norm(a, axis=1)

@@ -15,7 +15,7 @@ from encircle.dynamics.rigid_body import RigidBody, RigidBodyParams
 from encircle.frames import GRAVITY
 from encircle.kernels.attitude import finalize_kernel
 from encircle.kernels.consensus import consensus_kernel, nominal_kernel
-from encircle.kernels.hooke import form_code, hooke_edges_kernel, hooke_swarm_kernel, pairs_within_kernel
+from encircle.kernels.hooke import form_code, hooke_edges_kernel, hooke_swarm_kernel, nearest_within_kernel, pairs_within_kernel
 from encircle.kernels.rigid_body import rigid_body_kernel
 
 _Z3 = np.zeros((1, 3))
@@ -42,6 +42,11 @@ def fast_pairs_within(pos, radius: float) -> np.ndarray:
     if len(p):
         p = p[np.lexsort((p[:, 1], p[:, 0]))]
     return p.astype(np.intp)
+
+
+def fast_nearest_within(pos, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest other agent within ``radius`` per agent: (distance (N,) or inf, index (N,) or -1)."""
+    return nearest_within_kernel(_f64(pos), float(radius))
 
 
 def fast_hooke_pair_accel(recv, own_pos, own_vel, nb_pos, nb_vel, prm: HookeParams, n_receivers: int) -> np.ndarray:
@@ -161,6 +166,7 @@ def warmup() -> float:
         fast_hooke_swarm(pos, vel, prm)
         fast_hooke_pair_accel(np.array([0, 1]), pos, vel, pos[:2], vel[:2], prm, 6)
     fast_pairs_within(pos, 2.2)
+    fast_nearest_within(pos, 2.2)
     cfg = LawConfig(gamma1=1.0, alt_kp=-2.0, alt_kv=-2.5, accel_feedforward=False, a_max=6.0, period=0.05, mass=1.5,
                     max_tilt=np.deg2rad(35.0), max_thrust=29.4)
     z = np.zeros((6, 3))

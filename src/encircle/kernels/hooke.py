@@ -45,10 +45,14 @@ def form_code(form: str) -> int:
 
 
 @njit(cache=True, inline="always")
-def _pair_term(px, py, pz, vx, vy, vz, Rc, Rs, alpha, beta, form, min_gap, out):
+def _pair_term(px, py, pz, vx, vy, vz, Rc, Rs, alpha, beta, form, min_gap, out, Rc2):
     """u_ij for p_ji = (px, py, pz), v_ji = (vx, vy, vz); writes out[0:3]; returns False if d > Rc or d = 0.
-    Same arithmetic as :func:`encircle.control.avoidance.hooke_pair_terms`."""
-    d = math.sqrt(px * px + py * py + pz * pz)
+    Same arithmetic as :func:`encircle.control.avoidance.hooke_pair_terms`. ``Rc2 > 0`` also requires
+    ``d² ≤ Rc2`` (the k-d tree's test, so pairs at d = Rc to the last bit are the same as the reference's)."""
+    d2 = px * px + py * py + pz * pz
+    if Rc2 > 0.0 and d2 > Rc2:
+        return False
+    d = math.sqrt(d2)
     if not (d <= Rc and d > 0.0):
         return False
     nx, ny, nz = px / d, py / d, pz / d
@@ -160,7 +164,7 @@ def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap):
                             continue
                         if _pair_term(P[t, 0] - P[s, 0], P[t, 1] - P[s, 1], P[t, 2] - P[s, 2],
                                       V[t, 0] - V[s, 0], V[t, 1] - V[s, 1], V[t, 2] - V[s, 2],
-                                      Rc, Rs, alpha, beta, form, min_gap, u):
+                                      Rc, Rs, alpha, beta, form, min_gap, u, Rc * Rc):
                             npairs += 1
                             for a in range(3):
                                 acc[s, a] += u[a]
@@ -221,7 +225,50 @@ def hooke_edges_kernel(recv, own_pos, own_vel, nb_pos, nb_vel, Rc, Rs, alpha, be
         r = recv[e]
         if _pair_term(nb_pos[e, 0] - own_pos[r, 0], nb_pos[e, 1] - own_pos[r, 1], nb_pos[e, 2] - own_pos[r, 2],
                       nb_vel[e, 0] - own_vel[r, 0], nb_vel[e, 1] - own_vel[r, 1], nb_vel[e, 2] - own_vel[r, 2],
-                      Rc, Rs, alpha, beta, form, min_gap, u):
+                      Rc, Rs, alpha, beta, form, min_gap, u, 0.0):
             for a in range(3):
                 out[r, a] += u[a]
     return out
+
+
+@njit(cache=True)
+def nearest_within_kernel(pos, radius):
+    """Distance to (and index of) each agent's nearest other agent if it is within ``radius``
+    (``inf`` / −1 otherwise), by the same spatial hash. The minimum over agents is the swarm's
+    minimum pair distance whenever that is ≤ radius."""
+    N = pos.shape[0]
+    nn = np.full(N, np.inf)
+    idx = np.full(N, -1, dtype=np.int64)
+    if N < 2:
+        return nn, idx
+    order, cells, start, T = build_cell_hash(pos, radius)
+    mask = np.int64(T - 1)
+    r2 = radius * radius
+    best = np.full(N, np.inf)
+    for s in range(N):
+        i = order[s]
+        cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    qx, qy, qz = cx + dx, cy + dy, cz + dz
+                    k = ((qx * _P1) ^ (qy * _P2) ^ (qz * _P3)) & mask
+                    for t in range(max(start[k], s + 1), start[k + 1]):
+                        if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
+                            continue
+                        j = order[t]
+                        ddx = pos[j, 0] - pos[i, 0]
+                        ddy = pos[j, 1] - pos[i, 1]
+                        ddz = pos[j, 2] - pos[i, 2]
+                        d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                        if d2 <= r2:
+                            if d2 < best[i]:
+                                best[i] = d2
+                                idx[i] = j
+                            if d2 < best[j]:
+                                best[j] = d2
+                                idx[j] = i
+    for i in range(N):
+        if idx[i] >= 0:
+            nn[i] = math.sqrt(best[i])
+    return nn, idx

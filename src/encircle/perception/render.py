@@ -799,7 +799,6 @@ class SyntheticCamera:
         img = np.clip(img, 0, 255).astype(np.uint8)
         img = np.ascontiguousarray(img)
         idbuf = np.zeros((H, W), np.uint16)
-        vrng = np.random.default_rng(self.seed + 7919)
 
         # painter's order: objects sorted by distance of their reference point (far first)
         items = []
@@ -830,7 +829,6 @@ class SyntheticCamera:
                 self._draw_faces(img, idbuf, view, faces, layout, occluder_id)
             else:
                 self._draw_tree(img, idbuf, view, layout.trees[k], layout, occluder_id)
-        del vrng
 
         labels = self._labels(view, vehicles, parts_cache, idbuf)
         if noise_seed is not None:

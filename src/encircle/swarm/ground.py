@@ -36,6 +36,7 @@ from encircle.comms.messages import (
     SequenceCounter,
     StateMessage,
     StatusMessage,
+    TargetEstimateMessage,
     command_topic,
     encode,
     parse_topic,
@@ -133,6 +134,7 @@ class GroundStation:
         self.agents = {i: AgentMonitor(i, name) for i, name in enumerate(self.m.ids)}
         self.events: list[dict] = []
         self.pending: dict[int, PendingCommand] = {}
+        self.estimates: dict[tuple[int, int], tuple[float, TargetEstimateMessage]] = {}  # (source, target) -> newest
         self._cid = itertools.count(1)
         self._seq_cmd, self._seq_hb = SequenceCounter(), SequenceCounter()
         self._last_hb = -math.inf
@@ -200,6 +202,9 @@ class GroundStation:
                     self._flag_lost(a, "last will")
                 elif self.clock() - msg.timestamp < 2.0:
                     self._heard(a, t_recv)
+            elif isinstance(msg, TargetEstimateMessage):
+                self.estimates[(msg.source_id, msg.target_id)] = (t_recv, msg)
+                self._heard(a, t_recv)
             elif isinstance(msg, AckMessage):
                 self._heard(a, t_recv)
                 p = self.pending.get(msg.command_id)
@@ -309,12 +314,16 @@ class GroundStation:
                                "gave_up": p.gave_up} for cid, p in self.pending.items()},
         }
 
-    def run(self, until: float, schedule: list[dict] | None = None, stop=lambda: False, tick_s: float = 0.02) -> None:
-        """Until wall time ``until``: heartbeat, monitoring, and the scheduled commands (mission times)."""
+    def run(self, until: float, schedule: list[dict] | None = None, stop=lambda: False, tick_s: float = 0.02,
+            hook=None) -> None:
+        """Until wall time ``until``: heartbeat, monitoring, and the scheduled commands (mission times).
+        ``hook()`` runs after every step (the web page's snapshots and commands, ``encircle.web.live``)."""
         todo = sorted(schedule or [], key=lambda c: c["t"])
         while self.clock() < until and not stop():
             self.tr.wait(tick_s)
             self.step()
+            if hook is not None:
+                hook()
             mt = self.mission_time()
             while todo and mt is not None and mt >= todo[0]["t"]:
                 c = todo.pop(0)
@@ -333,8 +342,10 @@ def ground_main(scenario: str, broker: str = "mqtt://127.0.0.1:1883", *, overrid
                 ca_cert: str | None = None, record: str | None = None, summary: str | None = None,
                 start_file: str | None = None, t0: float | None = None, ready_file: str | None = None,
                 duration_s: float | None = None, commands: list[str] | None = None, lost_after_s: float = 1.0,
-                lockstep: bool = False, faults: dict | None = None) -> int:
-    """``encircle ground``: monitor, command, record until the end of the scenario (or SIGTERM / Ctrl-C)."""
+                lockstep: bool = False, faults: dict | None = None, web: dict | None = None) -> int:
+    """``encircle ground``: monitor, command, record until the end of the scenario (or SIGTERM / Ctrl-C).
+    ``web={"host": H, "port": P}``: also serve the live page (``encircle.web``); on another address than
+    the loopback behind basic auth with the ground-station user's broker credentials."""
     import signal
     from dataclasses import asdict
 
@@ -358,6 +369,20 @@ def ground_main(scenario: str, broker: str = "mqtt://127.0.0.1:1883", *, overrid
                                     "scenario": scn.model_dump(mode="json")})
     gs = GroundStation(scn, tr, swarm=swarm, origin=origin, record=rec, lost_after_s=lost_after_s, mission=m)
     schedule = [parse_command(c) for c in commands or []]
+    server = live = None
+    if web is not None:
+        from encircle.web.live import LiveWeb
+        from encircle.web.server import WebServer, is_loopback
+
+        host = web.get("host", "127.0.0.1")
+        auth = None if is_loopback(host) else (GROUND_STATION_USER, password)
+        if auth is not None and not password:
+            raise ValueError(f"--web-host {host}: serving beyond the loopback needs basic auth with the ground-station "
+                             "user's broker password (--credentials of a --secure swarm)")
+        server = WebServer(host, int(web.get("port", 8765)), auth=auth).start()
+        live = LiveWeb(gs, server)
+        print(f"ground station page: {server.url}", flush=True)
+    hook = live.tick if live is not None else None
     stop = {"flag": False}
     signal.signal(signal.SIGTERM, lambda s, f: stop.__setitem__("flag", True))
     tr.start()
@@ -373,6 +398,8 @@ def ground_main(scenario: str, broker: str = "mqtt://127.0.0.1:1883", *, overrid
         start = None
         while not stop["flag"] and time.time() < end_wait:
             gs.step()
+            if hook is not None:
+                hook()
             if t0 is not None or start_file is None or os.path.exists(start_file):
                 start = wait_start(start_file, t0)
                 break
@@ -388,12 +415,12 @@ def ground_main(scenario: str, broker: str = "mqtt://127.0.0.1:1883", *, overrid
                 K = int(round(scn.duration_s / scn.control.period_s))
                 hard_end = time.time() + 20 * dur + 60
                 while time.time() < hard_end and not stop["flag"]:
-                    gs.run(time.time() + 0.2, stop=lambda: stop["flag"])
+                    gs.run(time.time() + 0.2, stop=lambda: stop["flag"], hook=hook)
                     if all(a.last_state_seq >= K - 1 or a.lost for a in gs.agents.values()):
                         break
-                gs.run(time.time() + 0.5)
+                gs.run(time.time() + 0.5, hook=hook)
             else:
-                gs.run(start + dur + 1.0, schedule, stop=lambda: stop["flag"])
+                gs.run(start + dur + 1.0, schedule, stop=lambda: stop["flag"], hook=hook)
         except KeyboardInterrupt:
             pass
         return 0
@@ -402,4 +429,6 @@ def ground_main(scenario: str, broker: str = "mqtt://127.0.0.1:1883", *, overrid
             rec.close()
         if summary:
             write_summary(gs, summary)
+        if server is not None:
+            server.close()
         tr.close()

@@ -180,6 +180,7 @@ class SwarmRun:
     animation: bool = False
     swarm: str = "encircle"
     agent_args: list[str] = field(default_factory=list)  # extra ``encircle agent`` options
+    ground_args: list[str] = field(default_factory=list)  # extra ``encircle ground`` options (``--web --port P``)
     ready_timeout_s: float = 90.0
     keep_run_files: bool = True
     quiet: bool = True
@@ -250,7 +251,7 @@ def run_swarm(cfg: SwarmRun, progress=None) -> dict:
     try:
         broker.start()
         gs_args = ["ground", *common, "--record", str(record), "--summary", str(run / "ground.json"),
-                   "--ready-file", str(ready / "ground"), "--faults", json.dumps(asdict(cfg.faults))]
+                   "--ready-file", str(ready / "ground"), "--faults", json.dumps(asdict(cfg.faults)), *cfg.ground_args]
         for c in cfg.commands:
             gs_args += ["--command", c]
         procs.append(_spawn(gs_args, logs / "ground.log"))

@@ -1,0 +1,124 @@
+"""``encircle bench | sweep``: speed and scale (issue 7). The commands only parse arguments and call
+``encircle.experiments.bench`` / ``encircle.experiments.sweep``. ``register(app)`` adds them to the
+main app; ``python -m encircle.cli.bench_cmds COMMAND ...`` runs them standalone."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Optional
+
+import typer
+import yaml
+
+
+def _fail(msg: str, code: int = 2):
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _sets(sets: list[str] | None) -> dict:
+    out = {}
+    for s in sets or []:
+        if "=" not in s:
+            raise typer.BadParameter(f"--set {s!r}: expected PATH=VALUE")
+        k, v = s.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def _ns(spec: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x.replace("_", "")) for x in spec.split(",") if x.strip())
+    except ValueError:
+        _fail(f"--n {spec!r}: expected a comma-separated list of integers")
+
+
+def bench_cmd(
+    out: Path = typer.Option(Path("runs/bench"), "--out", help="output folder (bench.csv, bench.md, bench.json, bench.png)"),
+    quick: bool = typer.Option(False, "--quick", help="N ≤ 10,000 only (5, 100, 1000, 10000)"),
+    n: Optional[str] = typer.Option(None, "--n", help="comma-separated agent counts (default 5,100,1000,10000,100000)"),
+    backends: str = typer.Option("numpy,numba", "--backends", help="numpy (reference), numba (kernels), or both"),
+    budget: float = typer.Option(4.0, help="seconds of repetitions per N and backend (at least 3 repetitions)"),
+    repeats: int = typer.Option(30, help="at most this many repetitions"),
+    form: str = typer.Option("paper", help="Hooke form: paper | continuous"),
+    long_run_n: Optional[int] = typer.Option(None, "--long-run", help="also run a 60 s streamed-log run with this many agents (numba)"),
+    long_run_s: float = typer.Option(60.0, "--long-run-duration", help="duration of the --long-run run (s)"),
+):
+    """Time one 20 Hz period (law + dynamics), the law alone and the pair force alone, numpy vs numba, single thread."""
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    from encircle.experiments import bench as B
+
+    bs = tuple(b.strip() for b in backends.split(",") if b.strip())
+    for b in bs:
+        if b not in B.PATHS:
+            _fail(f"--backends: unknown backend {b!r} (numpy, numba)")
+    if form not in ("paper", "continuous"):
+        _fail(f"--form {form!r}: paper or continuous")
+    ns = _ns(n) if n else (B.QUICK_NS if quick else B.DEFAULT_NS)
+    if quick:
+        ns = tuple(x for x in ns if x <= 10_000)
+    if "numba" in bs:
+        from encircle.kernels import warmup
+
+        typer.echo(f"numba kernels ready in {warmup():.2f} s (compile, or load from the on-disk cache)", err=True)
+    res = B.run_bench(ns, bs, repeats=repeats, budget_s=budget, form=form, log=lambda s: typer.echo(s, err=True))
+    files = B.write_bench(res, out)
+    typer.echo((out / "bench.md").read_text())
+    if long_run_n:
+        lr = B.long_run(long_run_n, long_run_s, out / f"long_run_{long_run_n}")
+        (out / f"long_run_{long_run_n}.json").write_text(json.dumps(lr, indent=2))
+        typer.echo(json.dumps(lr, indent=2))
+    typer.echo(f"results in {out} ({', '.join(f.name for f in files)})")
+
+
+def sweep_cmd(
+    scenario: str = typer.Argument(..., help="scenario YAML file or built-in name"),
+    param: list[str] = typer.Option(..., "--param", help="PATH=v1,v2,... (repeat for a grid)"),
+    trials: int = typer.Option(5, "--trials", min=1, help="paired trials per value"),
+    out: Path = typer.Option(Path("runs/sweep"), "--out", help="output folder"),
+    workers: Optional[int] = typer.Option(None, "--workers", help="local processes (default: one per CPU)"),
+    ray: Optional[str] = typer.Option(None, "--ray", help="Ray cluster address (host:port, or 'auto' / 'local'); needs ray"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field for every point"),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="write metrics.png and value_<i>.png"),
+):
+    """Run K paired trials for every value of one or more scenario fields; table (CSV + markdown) and plots."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from encircle.config.scenario import ScenarioError
+    from encircle.experiments.sweep import RAY_HINT, grid, parse_param, sweep
+
+    try:
+        params = [parse_param(p) for p in param]
+    except ValueError as exc:
+        _fail(str(exc))
+    if ray is not None:
+        try:
+            import ray as _ray  # noqa: F401
+        except ImportError:
+            _fail(RAY_HINT)
+    total = len(grid(params)) * trials
+    console = Console(stderr=True)
+    try:
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TimeRemainingColumn(), console=console) as prog:
+            task = prog.add_task(f"{total // trials} values × {trials} trials", total=total)
+            res = sweep(scenario, params, trials, out, workers, _sets(set_), ray, progress=lambda k, n: prog.update(task, completed=k),
+                        plots=plots)
+    except (ScenarioError, RuntimeError) as exc:
+        _fail(str(exc))
+    typer.echo((out / "sweep.md").read_text())
+    typer.echo(f"results in {out} ({', '.join(res['files'])})")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("bench")(bench_cmd)
+    app.command("sweep")(sweep_cmd)
+
+
+if __name__ == "__main__":
+    _app = typer.Typer(add_completion=False, no_args_is_help=True)
+    register(_app)
+    _app()

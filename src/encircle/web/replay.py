@@ -1,0 +1,402 @@
+"""The same page over a recording (``*.encrec``) or a finished simulation's output folder (``timeseries.csv``):
+``load_frames`` turns either into arrays on the control grid, ``ReplayPlayer`` plays them (play, pause,
+speed, seek, from the page) and publishes the same snapshots as the live ground station.
+
+A recording: agent i's row k is its STATE message with sequence number k (``swarm.replay.build_result``,
+lat/lon/alt -> NED with pymap3d about the recorded origin), its mode is that message's mode, *lost* is the
+ground station's recorded ``lost`` / ``back`` events (else: after its last state), link age is the time
+since the last message the ground station received from it, rejected counters come from running the
+validator over the recording on its reception times, target estimates are the recorded TARGET messages,
+commands the recorded command events. A simulation folder: the rows of ``timeseries.csv`` / ``targets.csv``
+(every agent flying, no link).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from encircle.geodesy import GeodeticOrigin
+from encircle.web.snapshot import HISTORY_DT, TRAIL_S, SERIES_S, History, display_state, f, group_errors
+
+
+@dataclass
+class Frames:
+    name: str
+    source: str
+    t: np.ndarray  # (K,)
+    ids: list[str]
+    roles: list[str]
+    group_of: np.ndarray  # (N,)
+    groups: list[dict]  # {"id", "members"}
+    target_ids: list[str]
+    pos: np.ndarray  # (K, N, 3) NED
+    vel: np.ndarray  # (K, N, 3)
+    slot: np.ndarray  # (K, N, 2), NaN for recon agents
+    err: np.ndarray  # (K, N)
+    nn: np.ndarray  # (K, N)
+    tpos: np.ndarray  # (K, M, 2)
+    Rs: float
+    Rc: float
+    origin: GeodeticOrigin
+    period_s: float
+    modes: np.ndarray | None = None  # (K, N) mode names
+    lost: np.ndarray | None = None  # (K, N) bool
+    recv: list[np.ndarray] = field(default_factory=list)  # per agent: sorted reception times (mission time)
+    rejects: list[tuple[float, int, str]] = field(default_factory=list)  # (t, agent, reason), sorted by t
+    estimates: dict = field(default_factory=dict)  # (source, target) -> (t (L,), n, e, cov (L, 3))
+    commands: list[dict] = field(default_factory=list)  # recorded command events (mission time "t")
+
+    @property
+    def K(self) -> int:
+        return len(self.t)
+
+    def meta(self, path: str) -> dict:
+        start = self.pos[0]
+        return {"type": "meta", "source": "replay", "name": self.name, "title": f"{self.name} (replay of {Path(path).name})",
+                "ids": self.ids, "roles": self.roles, "group_of": [int(g) for g in self.group_of], "groups": self.groups,
+                "targets": self.target_ids, "Rs_m": self.Rs, "Rc_m": self.Rc,
+                "origin": {"lat0_deg": self.origin.lat0_deg, "lon0_deg": self.origin.lon0_deg, "alt0_m": self.origin.alt0_m},
+                "period_s": self.period_s, "t_end": float(self.t[-1]) if self.K else 0.0, "path": str(path),
+                "start": [[f(p[0]), f(p[1])] for p in start], "formations": [], "kind": self.source}
+
+
+def _groups(m) -> list[dict]:
+    return [{"id": g.id, "members": [int(j) for j in g.members]} for g in m.groups]
+
+
+def _role(r) -> str:
+    return str(getattr(r, "value", r))
+
+
+def frames_from_record(path: str | Path, agent_logs: str | Path | None = None) -> Frames:
+    from encircle.comms.messages import MsgType, TargetEstimateMessage, decode, parse_topic
+    from encircle.comms.validate import MessageValidator
+    from encircle.swarm.replay import build_result, iter_events, read_record
+
+    res = build_result(path, agent_logs)
+    header, recs = read_record(path)
+    m, log = res.mission, res.log
+    scn = m.scenario
+    K, N = log.pos.shape[:2]
+    T = scn.control.period_s
+    o = header.get("origin", {})
+    origin = GeodeticOrigin(o.get("lat0_deg", 39.0), o.get("lon0_deg", 117.0), o.get("alt0_m", 0.0))
+    t0 = header.get("t0")
+    if t0 is None:
+        t0 = recs[0][0] if recs else 0.0
+    # modes from the STATE messages (by sequence number), held forward
+    modes = np.full((K, N), "", dtype=object)
+    recv = [[] for _ in range(N)]
+    est = defaultdict(list)
+    ox = (origin.lat0_deg, origin.lon0_deg, origin.alt0_m)
+    cur_t = [0.0]
+    validator = MessageValidator(header.get("swarm", "encircle"), max_speed_mps=1.5 * scn.vehicle.max_speed_mps, origin=ox,
+                                 max_age_s={MsgType.STATE: 1.0, MsgType.TARGET: 1.0, MsgType.STATUS: 3600.0,
+                                            MsgType.ACK: 10.0, MsgType.COMMAND: 10.0}, clock=lambda: cur_t[0])
+    rejects = []
+    for t_recv, kind, topic, payload in recs:
+        if kind != 0:
+            continue
+        info = parse_topic(topic)
+        sender = info.sender_id if info is not None and info.msg_type != MsgType.COMMAND else None
+        cur_t[0] = t_recv
+        r = validator.validate(topic, payload)
+        if not r.ok:
+            if sender is not None and 0 <= sender < N:
+                rejects.append((t_recv - t0, sender, r.reason.value))
+            continue
+        msg = r.message
+        s = getattr(msg, "sender", None)
+        if s is None or not 0 <= s < N:
+            continue
+        recv[s].append(t_recv - t0)
+        if info.msg_type == MsgType.STATE and 0 <= msg.seq < K:
+            modes[msg.seq, s] = msg.mode.name
+        elif isinstance(msg, TargetEstimateMessage):
+            c = msg.cov_upper
+            est[(s, msg.target_id)].append((msg.timestamp - t0, msg.p_ned[0], msg.p_ned[1], c[0], c[1], c[4]))
+    for i in range(N):  # hold the last known mode forward (and the first one backward)
+        last = ""
+        for k in range(K):
+            if modes[k, i]:
+                last = modes[k, i]
+            else:
+                modes[k, i] = last
+        first = next((x for x in modes[:, i] if x), "UNKNOWN")
+        for k in range(K):
+            if not modes[k, i]:
+                modes[k, i] = first
+    # lost: the ground station's own verdicts
+    evs = list(iter_events(recs))
+    lost = np.zeros((K, N), bool)
+    have_lost_events = False
+    for e in evs:
+        if e.get("event") in ("lost", "back") and e.get("t") is not None and 0 <= int(e.get("id", -1)) < N:
+            have_lost_events = True
+            k = max(0, int(math.ceil(float(e["t"]) / T - 1e-9)))
+            lost[k:, int(e["id"])] = e["event"] == "lost"
+    if not have_lost_events:
+        lost = ~res.extra["alive"]
+    commands = sorted([e for e in evs if e.get("event") in ("command_sent", "command_acked", "command_failed")
+                       and e.get("t") is not None], key=lambda e: float(e["t"]))
+    return Frames(
+        name=scn.name, source="record", t=log.t.copy(), ids=list(m.ids), roles=[_role(r) for r in m.roles],
+        group_of=m.group_of.copy(), groups=_groups(m), target_ids=list(m.target_ids), pos=log.pos, vel=log.vel,
+        slot=log.slot[:, :, :2], err=log.track_err, nn=log.nn_dist, tpos=log.target_pos[:, :, :2],
+        Rs=scn.avoidance.Rs_m, Rc=scn.avoidance.Rc_m, origin=origin, period_s=T, modes=modes, lost=lost,
+        recv=[np.array(sorted(r)) for r in recv], rejects=sorted(rejects),
+        estimates={k: np.array(v) for k, v in est.items()}, commands=commands)
+
+
+def _num(x: str) -> float:
+    try:
+        return float(x)
+    except ValueError:
+        return math.nan
+
+
+def frames_from_dir(folder: str | Path) -> Frames:
+    """A finished simulation's (or replay's) output folder: ``timeseries.csv``, ``targets.csv``, ``scenario.json``."""
+    from encircle.config.scenario import load_scenario_dict
+    from encircle.sim.mission import build_mission
+    from encircle.swarm.agent import DEFAULT_ORIGIN
+
+    folder = Path(folder)
+    scn = load_scenario_dict(json.loads((folder / "scenario.json").read_text()), str(folder / "scenario.json"))
+    m = build_mission(scn)
+    N = m.n
+    index = {a: i for i, a in enumerate(m.ids)}
+    rows: dict[float, dict] = {}
+    with (folder / "timeseries.csv").open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            i = index.get(r["agent"])
+            if i is None:
+                continue
+            rows.setdefault(float(r["t_s"]), {})[i] = r
+    t = np.array(sorted(rows))
+    K = len(t)
+    pos, vel = np.full((K, N, 3), np.nan), np.zeros((K, N, 3))
+    slot, err, nn = np.full((K, N, 2), np.nan), np.full((K, N), np.nan), np.full((K, N), np.inf)
+    for k, tk in enumerate(t):
+        for i, r in rows[tk].items():
+            pos[k, i] = (_num(r["n_m"]), _num(r["e_m"]), _num(r["d_m"]))
+            vel[k, i] = (_num(r["vn_mps"]), _num(r["ve_mps"]), _num(r["vd_mps"]))
+            slot[k, i] = (_num(r["slot_n_m"]), _num(r["slot_e_m"]))
+            err[k, i] = _num(r["track_err_m"])
+            nn[k, i] = _num(r["nn_dist_m"])
+    M = len(m.target_ids)
+    tpos = np.full((K, M, 2), np.nan)
+    tp = folder / "targets.csv"
+    if tp.exists():
+        tix = {x: j for j, x in enumerate(m.target_ids)}
+        kix = {round(x, 3): k for k, x in enumerate(t)}
+        with tp.open(newline="") as fh:
+            for r in csv.DictReader(fh):
+                k, j = kix.get(round(float(r["t_s"]), 3)), tix.get(r["target"])
+                if k is not None and j is not None:
+                    tpos[k, j] = (_num(r["n_m"]), _num(r["e_m"]))
+    origin = DEFAULT_ORIGIN
+    mj = folder / "metrics.json"
+    if mj.exists():
+        try:
+            o = json.loads(mj.read_text()).get("swarm", {}).get("header", {}).get("origin")
+            if o:
+                origin = GeodeticOrigin(o["lat0_deg"], o["lon0_deg"], o.get("alt0_m", 0.0))
+        except (ValueError, KeyError, AttributeError):
+            pass
+    period = float(np.median(np.diff(t))) if K > 1 else scn.control.period_s
+    return Frames(name=scn.name, source="simulation", t=t, ids=list(m.ids), roles=[_role(r) for r in m.roles],
+                  group_of=m.group_of.copy(), groups=_groups(m), target_ids=list(m.target_ids), pos=pos, vel=vel,
+                  slot=slot, err=err, nn=nn, tpos=tpos, Rs=scn.avoidance.Rs_m, Rc=scn.avoidance.Rc_m, origin=origin,
+                  period_s=period)
+
+
+def load_frames(path: str | Path, agent_logs: str | Path | None = None) -> Frames:
+    p = Path(path)
+    if p.is_dir():
+        if not (p / "timeseries.csv").exists():
+            raise ValueError(f"{p}: no timeseries.csv (not a simulation output folder)")
+        return frames_from_dir(p)
+    return frames_from_record(p, agent_logs)
+
+
+class _GroupsOnly:
+    """What ``group_errors`` needs of a mission."""
+
+    def __init__(self, groups):
+        self.groups = [type("G", (), {"id": g["id"], "members": np.array(g["members"], int)})() for g in groups]
+
+
+class ReplayPlayer:
+    """Plays ``Frames`` on the wall clock; requests from the page: play, pause, speed, seek, geo."""
+
+    def __init__(self, frames: Frames, server, path: str, rate_hz: float = 20.0):
+        self.fr, self.server, self.path = frames, server, str(path)
+        self.period = 1.0 / rate_hz
+        self.t = float(frames.t[0]) if frames.K else 0.0
+        self.playing = False
+        self.speed = 1.0
+        self.seq = 0
+        self._gm = _GroupsOnly(frames.groups)
+        self._meta = frames.meta(path)
+
+    def k_at(self, t: float) -> int:
+        return int(np.clip(np.searchsorted(self.fr.t, t + 1e-6, side="right") - 1, 0, max(0, self.fr.K - 1)))
+
+    def _agents(self, k: int) -> list[dict]:
+        fr = self.fr
+        t = float(fr.t[k])
+        out = []
+        rej_counts = defaultdict(lambda: defaultdict(int))
+        for (tr, i, reason) in fr.rejects:
+            if tr > t:
+                break
+            rej_counts[i][reason] += 1
+        for i in range(len(fr.ids)):
+            p, v = fr.pos[k, i], fr.vel[k, i]
+            mode = fr.modes[k, i] if fr.modes is not None else "TRACKING"
+            lost = bool(fr.lost[k, i]) if fr.lost is not None else False
+            la = None
+            if fr.recv and len(fr.recv[i]):
+                j = np.searchsorted(fr.recv[i], t + 1e-9, side="right") - 1
+                la = f(t - fr.recv[i][j]) if j >= 0 else None
+            sl = fr.slot[k, i]
+            rej = dict(rej_counts.get(i, {}))
+            out.append({"i": i, "n": f(p[0]), "e": f(p[1]), "alt": f(-p[2]), "vn": f(v[0]), "ve": f(v[1]),
+                        "speed": f(np.linalg.norm(v)), "mode": mode, "state": display_state(mode, lost), "link_age": la,
+                        "err": f(fr.err[k, i]), "slot": None if not np.isfinite(sl[0]) else [f(sl[0]), f(sl[1])],
+                        "close": bool(fr.nn[k, i] < fr.Rc), "rej": rej, "rej_total": int(sum(rej.values()))})
+        return out
+
+    def snapshot(self) -> dict:
+        fr = self.fr
+        k = self.k_at(self.t)
+        t = float(fr.t[k])
+        targets = [None if not np.isfinite(fr.tpos[k, j, 0]) else {"id": tid, "n": f(fr.tpos[k, j, 0]), "e": f(fr.tpos[k, j, 1])}
+                   for j, tid in enumerate(fr.target_ids)]
+        estimates = []
+        for (src, tgt), a in sorted(fr.estimates.items()):
+            j = np.searchsorted(a[:, 0], t + 1e-9, side="right") - 1
+            if j < 0 or t - a[j, 0] > 2.0:
+                continue
+            estimates.append({"source": fr.ids[src], "target": fr.target_ids[tgt] if 0 <= tgt < len(fr.target_ids) else str(tgt),
+                              "n": f(a[j, 1]), "e": f(a[j, 2]), "cov": [f(a[j, 3], 5), f(a[j, 4], 5), f(a[j, 5], 5)],
+                              "age": f(t - a[j, 0])})
+        live = np.isfinite(fr.nn[k])
+        dmin = float(fr.nn[k][live].min()) if live.any() else math.nan
+        err = fr.err[k]
+        merged: dict = {}
+        for c in fr.commands:
+            if c.get("t") is None or float(c["t"]) > t + 1e-9:
+                break
+            merged.setdefault(c.get("command_id"), {}).update({k: v for k, v in c.items() if v is not None})
+        cmds = list(merged.values())[-12:]
+        self.seq += 1
+        return {"type": "snap", "seq": self.seq, "t": f(t), "agents": self._agents(k), "targets": targets,
+                "estimates": estimates, "dmin": f(dmin), "groups": group_errors(self._gm, err),
+                "commands": [_replay_command(c) for c in cmds],
+                "replay": {"t": f(t), "k": k, "t_end": f(fr.t[-1]), "playing": self.playing, "speed": self.speed},
+                "clients": self.server.n_clients}
+
+    def history(self) -> dict:
+        """Trails (the last ``TRAIL_S``) and series (from the start, at most ``SERIES_S``) up to the current t."""
+        fr = self.fr
+        k = self.k_at(self.t)
+        step = max(1, int(round(HISTORY_DT / max(fr.period_s, 1e-6))))
+        h = History(len(fr.ids), len(fr.groups))
+        k_from = max(0, k - int(SERIES_S / max(fr.period_s, 1e-6)))
+        for kk in range(k_from - k_from % step, k + 1, step):
+            live = np.isfinite(fr.nn[kk])
+            dmin = float(fr.nn[kk][live].min()) if live.any() else math.nan
+            ok = np.isfinite(fr.pos[kk]).all(axis=1)
+            if kk < k - int(TRAIL_S / max(fr.period_s, 1e-6)):
+                ok = np.zeros_like(ok)
+            h.last_t = -math.inf
+            h.add(float(fr.t[kk]), fr.pos[kk], ok, dmin, group_errors(self._gm, fr.err[kk]))
+        return h.message()
+
+    def handle(self) -> bool:
+        """Answer the page; True if the time jumped (history resent)."""
+        jumped = False
+        for conn, req in self.server.poll_requests():
+            op = req.get("op")
+            if op == "hello":
+                self.server.send_to(conn, self._meta)
+                self.server.send_to(conn, self.history())
+            elif op == "play":
+                if self.t >= float(self.fr.t[-1]) - 1e-9:
+                    self.t = float(self.fr.t[0])
+                    jumped = True
+                self.playing = True
+            elif op == "pause":
+                self.playing = False
+            elif op == "speed":
+                try:
+                    self.speed = float(np.clip(float(req.get("speed", 1.0)), 0.05, 64.0))
+                except (TypeError, ValueError):
+                    pass
+            elif op == "seek":
+                try:
+                    self.t = float(np.clip(float(req.get("t", 0.0)), self.fr.t[0], self.fr.t[-1]))
+                    jumped = True
+                except (TypeError, ValueError):
+                    pass
+            elif op == "geo":
+                from encircle.web.live import geo_reply
+
+                try:
+                    self.server.send_to(conn, geo_reply(req, self.fr.origin))
+                except (TypeError, ValueError):
+                    pass
+            elif op == "command":
+                self.server.send_to(conn, {"type": "reply", "req": req.get("req"), "ok": False,
+                                           "error": "a replay takes no commands"})
+        if jumped:
+            self.server.broadcast(self.history())
+        return jumped
+
+    def run(self, stop=lambda: False, duration_s: float | None = None) -> None:
+        end = None if duration_s is None else time.monotonic() + duration_s
+        last = time.monotonic()
+        while not stop() and (end is None or time.monotonic() < end):
+            self.handle()
+            now = time.monotonic()
+            if self.playing:
+                self.t += (now - last) * self.speed
+                if self.t >= float(self.fr.t[-1]):
+                    self.t = float(self.fr.t[-1])
+                    self.playing = False
+            last = now
+            self.server.publish(self.snapshot())
+            time.sleep(max(0.0, self.period - (time.monotonic() - now)))
+
+
+def _replay_command(e: dict) -> dict:
+    status = {"command_sent": "pending", "command_acked": "acked", "command_failed": "failed"}[e["event"]]
+    return {"cid": e.get("command_id"), "kind": e.get("kind"), "address": e.get("address", ""), "status": status,
+            "acks": e.get("acks") or {}, "latency_s": e.get("latency_s"), "attempts": e.get("attempts"),
+            "expect": [], "from": "record", "t": e.get("t")}
+
+
+def serve_replay(path: str | Path, host: str = "127.0.0.1", port: int = 8765, agent_logs=None, auth=None,
+                 stop=lambda: False, duration_s: float | None = None, on_ready=None) -> None:
+    """``encircle replay PATH --web``: load, serve, play until ``stop()`` (Ctrl-C in the CLI)."""
+    from encircle.web.server import WebServer
+
+    fr = load_frames(path, agent_logs)
+    server = WebServer(host, port, auth=auth).start()
+    try:
+        player = ReplayPlayer(fr, server, str(path))
+        if on_ready is not None:
+            on_ready(server)
+        player.run(stop=stop, duration_s=duration_s)
+    finally:
+        server.close()
