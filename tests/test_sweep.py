@@ -92,27 +92,41 @@ def test_sweep_on_ray_cluster_gives_the_pool_numbers(tmp_path):
         ray_bin = shutil.which("ray")
         if ray_bin is None:
             pytest.skip("no ray executable")
+    import tempfile
+
     port = _free_port()
+    tmp_ray = tempfile.mkdtemp(prefix="ry", dir="/tmp")  # AF_UNIX socket paths must stay < 108 bytes
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     head = subprocess.Popen(
         [str(ray_bin), "start", "--head", "--block", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=2",
-         "--include-dashboard=false", f"--temp-dir={tmp_path / 'ray'}"],
+         "--include-dashboard=false", f"--temp-dir={tmp_ray}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True,
     )
     try:
-        time.sleep(8)
-        assert head.poll() is None, head.stdout.read().decode()[-2000:]
+        import socket
+
+        for _ in range(60):
+            assert head.poll() is None, head.stdout.read().decode()[-2000:]
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.5)
+        time.sleep(2)
         params = [("avoidance.beta", [0.5, 2.0])]
         on_ray = sweep("paper-encircle-5v1", params, 2, tmp_path / "ray", overrides=SHORT, ray_address=f"127.0.0.1:{port}",
                        plots=False)
         pool = sweep("paper-encircle-5v1", params, 2, tmp_path / "pool", workers=2, overrides=SHORT, plots=False)
         assert _det(pool["rows"]) == _det(on_ray["rows"])
     finally:
-        os.killpg(head.pid, signal.SIGTERM)  # the head and the processes it started (its own session)
         try:
+            os.killpg(head.pid, signal.SIGTERM)  # the head and the processes it started (its own session)
             head.wait(30)
+        except ProcessLookupError:
+            pass
         except subprocess.TimeoutExpired:
             os.killpg(head.pid, signal.SIGKILL)
+        shutil.rmtree(tmp_ray, ignore_errors=True)
 
 
 def test_ray_missing_gives_an_install_hint(monkeypatch, tmp_path):
