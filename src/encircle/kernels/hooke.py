@@ -31,9 +31,17 @@ from numba import njit
 FORM_PAPER = 0
 FORM_CONTINUOUS = 1
 
-_P1 = np.int64(73856093)
-_P2 = np.int64(19349663)
-_P3 = np.int64(83492791)
+_PZ = np.int64(0x9E3779B1)  # odd multiplier (golden ratio · 2³²) for the vertical cell index
+
+
+@njit(cache=True, inline="always")
+def _key(cx, cy, cz, my, mask):
+    """Hashed cell key: linear in x and y (``cx + my·cy``, ``my`` odd ≈ √T), multiplicative in z, mod T.
+    Cells next to each other in x get consecutive keys and cells next to each other in y keys ``my``
+    apart, so after the sort neighbouring cells are close in memory (a hash that mixes all bits, e.g.
+    Teschner's XOR of primes, scatters them and costs a cache miss per lookup at large N). Odd ``my``
+    makes ``cy ↦ my·cy mod T`` a bijection: a swarm strung out along x or y has no collisions."""
+    return (cx + my * cy + _PZ * cz) & mask
 
 
 def form_code(form: str) -> int:
@@ -89,11 +97,20 @@ def _table_size(n):
 
 
 @njit(cache=True)
+def _row_stride(T):
+    b = 0
+    while (1 << (b + 1)) <= T:
+        b += 1
+    return np.int64((1 << ((b + 1) // 2)) + 1)
+
+
+@njit(cache=True)
 def build_cell_hash(pos, h):
-    """Sort agents by hashed cell key. Returns (order, cells_sorted (N,3) int64, start (T+1,), T)."""
+    """Sort agents by hashed cell key (counting sort). Returns (order, cells_sorted (N,3) int64, start (T+1,), T)."""
     N = pos.shape[0]
     T = _table_size(N)
     mask = np.int64(T - 1)
+    my = _row_stride(T)
     inv = 1.0 / h
     cells = np.empty((N, 3), dtype=np.int64)
     keys = np.empty(N, dtype=np.int64)
@@ -105,7 +122,7 @@ def build_cell_hash(pos, h):
         cells[i, 0] = cx
         cells[i, 1] = cy
         cells[i, 2] = cz
-        k = ((cx * _P1) ^ (cy * _P2) ^ (cz * _P3)) & mask
+        k = _key(cx, cy, cz, my, mask)
         keys[i] = k
         count[k + 1] += 1
     for k in range(T):
@@ -126,16 +143,25 @@ def build_cell_hash(pos, h):
     return order, cells_sorted, start, T
 
 
+CELL_FACTOR = 2.0  # cell side = CELL_FACTOR · Rc: a ball of radius Rc touches 2 cells per axis (8 lookups, not 27)
+
+
 @njit(cache=True)
-def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap):
+def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap, cell_factor=CELL_FACTOR):
     """Σ_j u_ij for every agent, pairs within Rc found by the spatial hash. Returns (N, 3) and the
-    number of pairs within Rc."""
+    number of pairs within Rc.
+
+    The cells an agent's Rc-ball touches are ``floor((p ± Rc)/h)`` per axis: with ``h = 2 Rc`` at
+    most 2 per axis, so 8 bucket lookups per agent (27 with ``h = Rc``)."""
     N = pos.shape[0]
     out = np.zeros((N, 3))
     if N < 2:
         return out, 0
-    order, cells, start, T = build_cell_hash(pos, Rc)
+    h = cell_factor * Rc
+    inv = 1.0 / h
+    order, cells, start, T = build_cell_hash(pos, h)
     mask = np.int64(T - 1)
+    my = _row_stride(T)
     P = np.empty((N, 3))
     V = np.empty((N, 3))
     for s in range(N):
@@ -146,25 +172,31 @@ def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap):
     acc = np.zeros((N, 3))
     u = np.empty(3)
     npairs = 0
+    Rc2 = Rc * Rc
     for s in range(N):
-        cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
-        for dx in range(-1, 2):
-            for dy in range(-1, 2):
-                for dz in range(-1, 2):
-                    qx, qy, qz = cx + dx, cy + dy, cz + dz
-                    k = ((qx * _P1) ^ (qy * _P2) ^ (qz * _P3)) & mask
-                    b0 = start[k]
+        px, py, pz = P[s, 0], P[s, 1], P[s, 2]
+        x0 = np.int64(math.floor((px - Rc) * inv))
+        x1 = np.int64(math.floor((px + Rc) * inv))
+        y0 = np.int64(math.floor((py - Rc) * inv))
+        y1 = np.int64(math.floor((py + Rc) * inv))
+        z0 = np.int64(math.floor((pz - Rc) * inv))
+        z1 = np.int64(math.floor((pz + Rc) * inv))
+        for qx in range(x0, x1 + 1):
+            for qy in range(y0, y1 + 1):
+                for qz in range(z0, z1 + 1):
+                    k = _key(qx, qy, qz, my, mask)
                     b1 = start[k + 1]
-                    if b1 <= s:  # the whole bucket precedes s: those pairs were done from the other side
+                    if b1 <= s + 1:  # the whole bucket precedes s: those pairs were done from the other side
                         continue
+                    b0 = start[k]
                     if b0 <= s:
                         b0 = s + 1
                     for t in range(b0, b1):
                         if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
                             continue
-                        if _pair_term(P[t, 0] - P[s, 0], P[t, 1] - P[s, 1], P[t, 2] - P[s, 2],
+                        if _pair_term(P[t, 0] - px, P[t, 1] - py, P[t, 2] - pz,
                                       V[t, 0] - V[s, 0], V[t, 1] - V[s, 1], V[t, 2] - V[s, 2],
-                                      Rc, Rs, alpha, beta, form, min_gap, u, Rc * Rc):
+                                      Rc, Rs, alpha, beta, form, min_gap, u, Rc2):
                             npairs += 1
                             for a in range(3):
                                 acc[s, a] += u[a]
@@ -184,6 +216,7 @@ def pairs_within_kernel(pos, radius):
         return np.empty((0, 2), dtype=np.int64)
     order, cells, start, T = build_cell_hash(pos, radius)
     mask = np.int64(T - 1)
+    my = _row_stride(T)
     r2 = radius * radius
     cap = 4 * N + 16
     res = np.empty((cap, 2), dtype=np.int64)
@@ -195,7 +228,7 @@ def pairs_within_kernel(pos, radius):
             for dy in range(-1, 2):
                 for dz in range(-1, 2):
                     qx, qy, qz = cx + dx, cy + dy, cz + dz
-                    k = ((qx * _P1) ^ (qy * _P2) ^ (qz * _P3)) & mask
+                    k = _key(qx, qy, qz, my, mask)
                     b0 = max(start[k], s + 1)
                     for t in range(b0, start[k + 1]):
                         if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
@@ -243,6 +276,7 @@ def nearest_within_kernel(pos, radius):
         return nn, idx
     order, cells, start, T = build_cell_hash(pos, radius)
     mask = np.int64(T - 1)
+    my = _row_stride(T)
     r2 = radius * radius
     best = np.full(N, np.inf)
     for s in range(N):
@@ -252,7 +286,7 @@ def nearest_within_kernel(pos, radius):
             for dy in range(-1, 2):
                 for dz in range(-1, 2):
                     qx, qy, qz = cx + dx, cy + dy, cz + dz
-                    k = ((qx * _P1) ^ (qy * _P2) ^ (qz * _P3)) & mask
+                    k = _key(qx, qy, qz, my, mask)
                     for t in range(max(start[k], s + 1), start[k + 1]):
                         if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
                             continue

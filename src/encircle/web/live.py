@@ -81,6 +81,7 @@ class LiveWeb:
         self.m = gs.m
         self.period = 1.0 / rate_hz
         self._last = -math.inf
+        self._error_at = -math.inf
         self.seq = 0
         self.book = SlotBook(self.m)
         self.hist = History(self.m.n, len(self.m.groups))
@@ -138,7 +139,7 @@ class LiveWeb:
                 self.overrides[g] = fo
 
     def _slots(self, t: float, ts, pos: np.ndarray) -> np.ndarray:
-        from encircle.control.formations import formation_offsets
+        from encircle.sim.mission import formation_offsets
 
         m = self.m
         rp, _, _ = self.book.offsets(t, ts, pos)
@@ -215,11 +216,21 @@ class LiveWeb:
         return out
 
     def tick(self, force: bool = False) -> None:
-        self.handle()
-        now = time.monotonic()
-        if force or now - self._last >= self.period - 1e-3:
+        """Never raises: the page must not take the ground station down (an error is printed, once a minute)."""
+        try:
+            self.handle()
+            now = time.monotonic()
+            if force or now - self._last >= self.period - 1e-3:
+                self._last = now
+                self.server.publish(self.snapshot())
+        except Exception:  # pragma: no cover - reported, not fatal
+            now = time.monotonic()
             self._last = now
-            self.server.publish(self.snapshot())
+            if now - self._error_at > 60.0:
+                self._error_at = now
+                import traceback
+
+                traceback.print_exc()
 
 
 def _address(c) -> str:

@@ -351,6 +351,7 @@
     const ox = toX(0, W), oy = toY(0, H);
     ctx.strokeStyle = "#8a96a3"; ctx.lineWidth = 1.2;
     ctx.strokeRect(ox - 4, oy - 4, 8, 8);
+    ctx.fillStyle = "#8a96a3"; ctx.textAlign = "left"; ctx.textBaseline = "top"; ctx.fillText("GS", ox + 6, oy + 3);
     const m = S.meta;
     const agents = s.agents;
     const showTrails = $("show-trails").checked, showSlots = $("show-slots").checked, showLabels = $("show-labels").checked;
@@ -446,7 +447,7 @@
     ctx.font = "bold 12px system-ui, sans-serif"; ctx.textAlign = "center"; ctx.textBaseline = "top"; ctx.fillText("N", nx, ny + 2);
     // scale bar
     const len = niceStep(W / 6 / v.s), px = len * v.s;
-    const bx = 14, by = H - (S.meta && S.meta.source === "replay" ? 52 : 22);
+    const bx = 44, by = H - (S.meta && S.meta.source === "replay" ? 64 : 24);
     ctx.fillStyle = "rgba(255,255,255,0.85)"; ctx.fillRect(bx - 6, by - 18, px + 60, 26);
     ctx.strokeStyle = "#1d232a"; ctx.lineWidth = 2; ctx.beginPath();
     ctx.moveTo(bx, by - 5); ctx.lineTo(bx, by); ctx.lineTo(bx + px, by); ctx.lineTo(bx + px, by - 5); ctx.stroke();
