@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
-# The whole test suite: install Debian packages the tests need (mosquitto), the Python packages, then pytest.
+# The whole test suite: install Debian packages the tests need (mosquitto, chromium), the Python packages, then pytest.
+# Playwright drives Debian's /usr/bin/chromium; no browser is downloaded ("playwright install" is never run).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 need_apt=()
 command -v mosquitto >/dev/null 2>&1 || [ -x /usr/sbin/mosquitto ] || need_apt+=(mosquitto)
+command -v chromium >/dev/null 2>&1 || [ -x /usr/bin/chromium ] || need_apt+=(chromium)   # browser tests (Playwright drives it)
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq >/dev/null
-    apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >/dev/null
+    apt-get install -y -qq "${need_apt[@]}" >/dev/null
   else
     echo "missing Debian packages: ${need_apt[*]} (run: sudo apt-get install ${need_apt[*]})" >&2
   fi

@@ -209,3 +209,47 @@ def test_rigid_body_matches_reference_over_periods(rng, params):
         assert fast._k == ref._k
     fast.reset()
     assert fast._k == 0 and fast._thrust is None
+
+
+@pytest.mark.parametrize("form", ["paper", "continuous"])
+def test_simulation_with_fast_components_gives_the_same_run(form):
+    """The switch changes nothing: the runner with FastHookeFilter + FastRigidBody reproduces the reference run."""
+    from encircle.config.scenario import load_scenario
+    from encircle.sim.mission import build_mission
+    from encircle.sim.runner import simulate
+
+    scn = load_scenario("paper-encircle-5v1", {"duration_s": 4.0, "avoidance.form": form})
+    ref = simulate(scn)
+    m = build_mission(scn)
+    assert isinstance(m.vehicle, RigidBody) and isinstance(m.avoidance, HookeFilter)
+    m.vehicle = FastRigidBody(m.vehicle.p)
+    m.avoidance = FastHookeFilter(m.avoidance.params, m.avoidance.gamma2)
+    fast = simulate(scn, mission=m)
+    for k in ("pos", "vel", "euler", "cmd", "track_err", "nn_dist"):
+        _close(getattr(fast.log, k), getattr(ref.log, k), 1e-9)
+    np.testing.assert_array_equal(fast.log.limited, ref.log.limited)
+    assert fast.min_distance_m == pytest.approx(ref.min_distance_m, abs=1e-9)
+    assert fast.collisions_rs == ref.collisions_rs
+
+
+def test_bench_harness_smoke(tmp_path):
+    """bench: both paths run the same period on the synthetic swarm; files are written; the memory mode streams."""
+    from encircle.experiments import bench as B
+
+    sw = B.bench_swarm(57, seed=3)
+    assert len(sw.recv) == 2 * 50 + 2 * 7  # rings of 10 (+ one of 7), both directions
+    prm = HookeParams()
+    a, b = B.NumpyPath(sw, prm), B.NumbaPath(sw, prm)
+    s = sw.state
+    _close(b.pair_force(s.pos, s.vel), a.pair_force(s.pos, s.vel))
+    spa, spb = a.law(s.pos, s.vel), b.law(s.pos, s.vel)
+    _close(spb.accel, spa.accel)
+    _close(b.dynamics(s, spb).pos, a.dynamics(s, spa).pos)
+    res = B.run_bench((5, 60), repeats=3, budget_s=0.01)
+    assert [r["N"] for r in res["rows"]] == [5, 60] and res["rows"][1]["speedup_full"] > 0
+    files = B.write_bench(res, tmp_path / "b")
+    assert all(f.exists() for f in files)
+    lr = B.long_run(40, 1.0, tmp_path / "lr", decimation=5, n_logged=7)
+    assert lr["records"] == 4 and lr["min_distance_m"] > 0
+    pos = np.load(tmp_path / "lr" / "pos.npy", mmap_mode="r")
+    assert pos.shape == (4, 7, 3)

@@ -255,10 +255,12 @@ def live(tmp_path_factory, browser):
         url = f"http://127.0.0.1:{port}/"
         _wait_http(url, proc, 90, log)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
-        errors = []
+        errors, requests = [], []
         page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("request", lambda r: requests.append(r.url))
+        page.on("websocket", lambda w: requests.append(w.url))
         page.goto(url)
-        yield {"proc": proc, "page": page, "out": out, "base": base, "log": log, "errors": errors}
+        yield {"proc": proc, "page": page, "out": out, "base": base, "log": log, "errors": errors, "requests": requests}
     finally:
         if page is not None:
             page.close()
@@ -290,7 +292,8 @@ def _start_time(out: Path, timeout_s: float = 90) -> float:
 @pytest.mark.timeout(120)
 def test_live_map_land_and_lost(live):
     """One swarm run, in order: every agent on the map within 2 s of the start; land one agent from its
-    row (ack shown, mode landing); kill another agent's process (lost within 2 s)."""
+    row (ack shown, mode landing); a formation change for the group (acks, slots follow); land-all asks
+    first; kill another agent's process (lost within 2 s)."""
     page, proc = live["page"], live["proc"]
     t0 = _start_time(live["out"])
     # -- every agent drawn within 2 s of the start
@@ -312,6 +315,19 @@ def test_live_map_land_and_lost(live):
     page.wait_for_selector('tr[data-agent="h2"][data-state="landing"], tr[data-agent="h2"][data-state="landed"]',
                            timeout=3000)
     assert page.locator('tr[data-agent="h2"] td.mode').inner_text() in ("landing", "landed")
+    # -- formation change for the group: acknowledged by all five, the page's slots follow (circle of 4 m)
+    page.select_option("#address", "group=0")
+    page.select_option("#formation", "circle")
+    page.fill("#radius", "4")
+    page.click('#controls button.cmd[data-kind="formation"]')
+    page.wait_for_selector('#cmdlog li[data-status="acked"]:has-text("FORMATION")', timeout=5000)
+    page.wait_for_function("() => { const s = window.__encircle_state; return s.commands.some(c => c.kind === 'FORMATION' "
+                           "&& c.status === 'acked' && Object.keys(c.acks).length === 5); }", timeout=3000)
+    time.sleep(0.3)
+    snap = json.loads(_get(page.url.rstrip("/") + "/api/snapshot")[1])
+    tgt = snap["targets"][0]
+    radii = [float(np.hypot(a["slot"][0] - tgt["n"], a["slot"][1] - tgt["e"])) for a in snap["agents"]]
+    assert np.allclose(radii, 4.0, atol=0.05), radii
     # -- land all asks for a confirmation first (cancelled here)
     page.select_option("#address", "all")
     page.click('#controls button.cmd[data-kind="land"]')
@@ -330,6 +346,10 @@ def test_live_map_land_and_lost(live):
     assert next(a for a in st["agents"] if a["id"] == "h4")["state"] == "lost"
     assert next(a for a in st["agents"] if a["id"] == "h1")["state"] == "flying"
     assert not live["errors"], live["errors"]
+    # nothing but its own server: no CDN, no other host
+    own = (f"http://127.0.0.1:{page.url.split(':')[2].split('/')[0]}/", f"ws://127.0.0.1:{page.url.split(':')[2].split('/')[0]}/")
+    assert all(u.startswith(own) or u.startswith("data:") for u in live["requests"]), live["requests"]
+    assert any(u.startswith(own[1]) for u in live["requests"])
     print(f"\nall agents on the map {shown:.2f} s after the start; h4 lost on the page {lost_after:.2f} s after SIGKILL")
     rc = proc.wait(90)
     assert rc == 0, live["log"].read_text()[-3000:]

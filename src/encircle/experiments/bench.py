@@ -2,10 +2,11 @@
 alone, for the numpy reference and the numba kernels, from N = 5 to 100,000 agents.
 
 The synthetic swarm for any N (``bench_swarm``): agents on a jittered horizontal grid with mean
-spacing ``spacing`` (3 m), altitude 10 m ± 0.3 m, a fraction ``close_frac`` of agents moved within
-Rc of a neighbour (so the pair force has work), random velocities; groups of 10 consecutive agents,
+spacing ``spacing`` (3 m), altitude 10 m ± 0.3 m, a fraction ``close_frac`` (5 %) of agents moved
+to 1.5–2.1 m from a neighbour, inside Rc (so the pair force has work) but outside Rs, random velocities; groups of 10 consecutive agents,
 each a bidirectional consensus ring with every agent pinned (g_i = 1), tracking a target at the
-group's centroid with its slots at the agents' grid positions. One period is exactly the runner's
+group's centroid with its slots at the agents' jittered grid positions (the moved agents start
+out of their slots). One period is exactly the runner's
 chain (``control/law.py``): nominal_command → Hooke filter (Eq. 5, Eq. 35) → finalize (caps, Eq. 36)
 → rigid body (25 RK4 steps of 2 ms, attitude loop at 250 Hz).
 
@@ -75,13 +76,17 @@ def bench_swarm(n: int, seed: int = 0, spacing: float = 3.0, close_frac: float =
     pos = np.zeros((n, 3))
     pos[:, :2] = spacing * ij + rng.uniform(-0.4, 0.4, (n, 2))
     pos[:, 2] = -10.0 + rng.uniform(-0.3, 0.3, n)
-    n_close = int(round(close_frac * n))
-    if n_close and n > 1:
-        who = rng.choice(n - 1, size=n_close, replace=False)
-        d = rng.uniform(1.4, 2.1, n_close)
-        ang = rng.uniform(0, 2 * np.pi, n_close)
-        pos[who + 1, 0] = pos[who, 0] + d * np.cos(ang)
-        pos[who + 1, 1] = pos[who, 1] + d * np.sin(ang)
+    # close pairs: agent who+1 (next in its row) is moved to distance d ∈ [1.5, 2.1] m from agent who,
+    # towards its own grid point, so it comes close to who only (≥ 2.3 m from every other agent)
+    grid_pos = pos.copy()  # the slots: close pairs start out of formation, not with conflicting slots
+    cand = np.nonzero((np.arange(n - 1) % side) != side - 1)[0]  # not the last of a row
+    n_close = min(max(1, int(round(close_frac * n))) if close_frac > 0 else 0, len(cand))
+    if n_close:
+        who = np.sort(rng.choice(cand, size=n_close, replace=False))
+        who = who[np.r_[True, np.diff(who) > 1]]  # no chains (who+1 moved and also moved towards)
+        d = rng.uniform(1.5, 2.1, len(who))
+        pos[who + 1, 0] = pos[who, 0]
+        pos[who + 1, 1] = pos[who, 1] + d
         pos[who + 1, 2] = pos[who, 2]
     state = SwarmState.at_rest(pos, 0.0)
     state.vel[:] = rng.normal(0, 0.5, (n, 3))
@@ -105,7 +110,7 @@ def bench_swarm(n: int, seed: int = 0, spacing: float = 3.0, close_frac: float =
     chi_p = cent[gid]
     chi_v = np.zeros((n, 3))
     chi_v[:, 0] = 0.3
-    rho_p = pos - chi_p
+    rho_p = grid_pos - chi_p
     rho_p[:, 2] = 0.0
     return BenchSwarm(
         n=n, state=state, yaw=np.zeros(n), z_ref=pos[:, 2].copy(), hunter=np.ones(n, bool), kp=np.full(n, KP),
@@ -365,14 +370,15 @@ class StreamingLog:
 
 
 def long_run(n: int, duration_s: float, out_dir: Path, backend: str = "numba", decimation: int = 20, n_logged: int = 100,
-             seed: int = 0, progress: Callable[[int, int], None] | None = None) -> dict:
-    """A ``duration_s`` run of the bench swarm (targets moving at 0.3 m/s north) with :class:`StreamingLog`.
+             seed: int = 0, v_cap: float | None = 1.2, progress: Callable[[int, int], None] | None = None) -> dict:
+    """A ``duration_s`` run of the bench swarm (targets moving at 0.3 m/s north, speed cap ``v_cap`` as in the
+    paper's avoidance phase) with :class:`StreamingLog`.
     Returns timings, peak RSS and the summary."""
     import resource
 
     prm = HookeParams()
     sw = bench_swarm(n, seed)
-    path = PATHS[backend](sw, prm, v_cap=None)
+    path = PATHS[backend](sw, prm, v_cap=v_cap)
     K = int(round(duration_s / PERIOD))
     log = StreamingLog(out_dir, (K + decimation - 1) // decimation, np.linspace(0, n - 1, min(n_logged, n)).astype(np.intp))
     state = sw.state.copy()

@@ -56,11 +56,15 @@ def form_code(form: str) -> int:
 def _pair_term(px, py, pz, vx, vy, vz, Rc, Rs, alpha, beta, form, min_gap, out, Rc2):
     """u_ij for p_ji = (px, py, pz), v_ji = (vx, vy, vz); writes out[0:3]; returns False if d > Rc or d = 0.
     Same arithmetic as :func:`encircle.control.avoidance.hooke_pair_terms`. ``Rc2 > 0`` also requires
-    ``d² ≤ Rc2`` (the k-d tree's test, so pairs at d = Rc to the last bit are the same as the reference's)."""
-    d2 = px * px + py * py + pz * pz
-    if Rc2 > 0.0 and d2 > Rc2:
+    ``d² ≤ Rc2`` summed in order x, y, z (the k-d tree's test in ``hooke_swarm``).
+
+    Ties at d = Rc to the last bit matter for the paper form (its spring jumps by α/(Rc−Rs)² there), so
+    the kernels round as the reference does: the k-d tree sums ``(x² + y²) + z²``, and numpy's
+    ``einsum("ij,ij->i")`` over 3 columns sums ``(x² + z²) + y²`` (its SIMD pairs lanes 0 and 2)."""
+    xx, yy, zz = px * px, py * py, pz * pz
+    if Rc2 > 0.0 and (xx + yy) + zz > Rc2:
         return False
-    d = math.sqrt(d2)
+    d = math.sqrt((xx + zz) + yy)
     if not (d <= Rc and d > 0.0):
         return False
     nx, ny, nz = px / d, py / d, pz / d

@@ -77,7 +77,7 @@ def _role(r) -> str:
 
 
 def frames_from_record(path: str | Path, agent_logs: str | Path | None = None) -> Frames:
-    from encircle.comms.messages import MsgType, TargetEstimateMessage, decode, parse_topic
+    from encircle.comms.messages import Mode, MsgType, TargetEstimateMessage, parse_topic
     from encircle.comms.validate import MessageValidator
     from encircle.swarm.replay import build_result, iter_events, read_record
 
@@ -93,7 +93,7 @@ def frames_from_record(path: str | Path, agent_logs: str | Path | None = None) -
     if t0 is None:
         t0 = recs[0][0] if recs else 0.0
     # modes from the STATE messages (by sequence number), held forward
-    modes = np.full((K, N), "", dtype=object)
+    modes = np.full((K, N), -1, dtype=np.int16)
     recv = [[] for _ in range(N)]
     est = defaultdict(list)
     ox = (origin.lat0_deg, origin.lon0_deg, origin.alt0_m)
@@ -119,21 +119,22 @@ def frames_from_record(path: str | Path, agent_logs: str | Path | None = None) -
             continue
         recv[s].append(t_recv - t0)
         if info.msg_type == MsgType.STATE and 0 <= msg.seq < K:
-            modes[msg.seq, s] = msg.mode.name
+            modes[msg.seq, s] = int(msg.mode)
         elif isinstance(msg, TargetEstimateMessage):
             c = msg.cov_upper
             est[(s, msg.target_id)].append((msg.timestamp - t0, msg.p_ned[0], msg.p_ned[1], c[0], c[1], c[4]))
-    for i in range(N):  # hold the last known mode forward (and the first one backward)
-        last = ""
-        for k in range(K):
-            if modes[k, i]:
-                last = modes[k, i]
-            else:
-                modes[k, i] = last
-        first = next((x for x in modes[:, i] if x), "UNKNOWN")
-        for k in range(K):
-            if not modes[k, i]:
-                modes[k, i] = first
+    # hold the last known mode forward (and the first one backward)
+    valid = modes >= 0
+    idx = np.maximum.accumulate(np.where(valid, np.arange(K)[:, None], 0), axis=0)
+    first = np.where(valid.any(axis=0), valid.argmax(axis=0), 0)
+    idx = np.where(np.maximum.accumulate(valid, axis=0), idx, first[None, :])
+    modes = np.take_along_axis(modes, idx, axis=0)
+    names = np.array([m_.name for m_ in Mode] + ["UNKNOWN"], dtype=object)
+    code = {int(m_): j for j, m_ in enumerate(Mode)}
+    lut = np.full(256, len(names) - 1)
+    for c, j in code.items():
+        lut[c] = j
+    modes = names[lut[np.where(modes >= 0, modes, 255)]]
     # lost: the ground station's own verdicts
     evs = list(iter_events(recs))
     lost = np.zeros((K, N), bool)
@@ -302,7 +303,7 @@ class ReplayPlayer:
         self.seq += 1
         return {"type": "snap", "seq": self.seq, "t": f(t), "agents": self._agents(k), "targets": targets,
                 "estimates": estimates, "dmin": f(dmin), "groups": group_errors(self._gm, err),
-                "commands": [_replay_command(c) for c in cmds],
+                "commands": [_replay_command(c, fr.ids) for c in cmds],
                 "replay": {"t": f(t), "k": k, "t_end": f(fr.t[-1]), "playing": self.playing, "speed": self.speed},
                 "clients": self.server.n_clients}
 
@@ -379,11 +380,20 @@ class ReplayPlayer:
             time.sleep(max(0.0, self.period - (time.monotonic() - now)))
 
 
-def _replay_command(e: dict) -> dict:
+def _replay_command(e: dict, ids: list[str]) -> dict:
     status = {"command_sent": "pending", "command_acked": "acked", "command_failed": "failed"}[e["event"]]
+    if status == "acked" and any(s in ("REJECTED", "FAILED") for s in (e.get("acks") or {}).values()):
+        status = "rejected"
+
+    def name(k):
+        try:
+            return ids[int(k)]
+        except (ValueError, IndexError):
+            return str(k)
+
     return {"cid": e.get("command_id"), "kind": e.get("kind"), "address": e.get("address", ""), "status": status,
-            "acks": e.get("acks") or {}, "latency_s": e.get("latency_s"), "attempts": e.get("attempts"),
-            "expect": [], "from": "record", "t": e.get("t")}
+            "acks": {name(k): v for k, v in (e.get("acks") or {}).items()}, "latency_s": e.get("latency_s"),
+            "attempts": e.get("attempts"), "expect": [], "from": "record", "t": e.get("t")}
 
 
 def serve_replay(path: str | Path, host: str = "127.0.0.1", port: int = 8765, agent_logs=None, auth=None,

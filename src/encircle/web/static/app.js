@@ -312,9 +312,12 @@
     for (const e of s.estimates || []) add(e.n, e.e);
     if (!isFinite(n0) && S.meta) for (const p of S.meta.start) add(p[0], p[1]);
     if (!isFinite(n0)) return null;
-    const pad = 4;
+    // metres of margin around the swarm, and pixels for the overlays (top: tools, bottom: scale bar, replay bar)
+    const pad = 3, top = 34, bottom = S.meta && S.meta.source === "replay" ? 84 : 44, side = 20;
     const spanN = Math.max(10, n1 - n0 + 2 * pad), spanE = Math.max(10, e1 - e0 + 2 * pad);
-    return { cn: (n0 + n1) / 2, ce: (e0 + e1) / 2, s: Math.min(W / spanE, H / spanN) };
+    const sc = Math.min((W - 2 * side) / spanE, Math.max(20, H - top - bottom) / spanN);
+    // centre the box in the free area: shift north by half the bottom/top difference
+    return { cn: (n0 + n1) / 2 - (bottom - top) / 2 / sc, ce: (e0 + e1) / 2, s: sc };
   }
   const toX = (e, W) => W / 2 + (e - S.view.ce) * S.view.s;
   const toY = (n, H) => H / 2 - (n - S.view.cn) * S.view.s;
@@ -415,7 +418,8 @@
       ctx.beginPath(); ctx.arc(toX(a.e, W), toY(a.n, H), m.Rs_m * v.s, 0, 2 * Math.PI); ctx.stroke();
     }
     ctx.setLineDash([]);
-    // agents
+    // agents (names of flying hunters only while they do not pile up: few agents or zoomed in)
+    const crowdOk = agents.length <= 40 || v.s >= 12;
     for (const a of agents) {
       if (a.n === null) continue;
       const x = toX(a.e, W), y = toY(a.n, H);
@@ -435,7 +439,7 @@
         ctx.strokeStyle = "#b43c3c"; ctx.lineWidth = 2; ctx.beginPath();
         ctx.moveTo(x - 6, y - 6); ctx.lineTo(x + 6, y + 6); ctx.moveTo(x + 6, y - 6); ctx.lineTo(x - 6, y + 6); ctx.stroke();
       }
-      if (showLabels) {
+      if (showLabels && (crowdOk || recon || a.state !== "flying" || S.selected === a.i)) {
         ctx.fillStyle = "#1d232a"; ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "left"; ctx.textBaseline = "bottom";
         ctx.fillText(m.ids[a.i] + (a.state !== "flying" ? " · " + a.state : ""), x + 8, y - 4);
       }
@@ -571,6 +575,7 @@
       agents: s.agents.map((a) => ({ id: m.ids[a.i], i: a.i, n: a.n, e: a.e, alt: a.alt, state: a.state, mode: a.mode,
         link_age: a.link_age, err: a.err })),
       commands: s.commands || [], dmin: s.dmin,
+      view: { cn: S.view.cn, ce: S.view.ce, px_per_m: S.view.s },  // screen x = W/2 + (e - ce) s, y = H/2 - (n - cn) s
     };
   }
   function frame() {
