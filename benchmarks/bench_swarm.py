@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark of one 20 Hz period for N = 5 … 100,000 agents, numpy reference vs numba kernels (issue 7).
 
-    NUMBA_NUM_THREADS=1 python benchmarks/bench_swarm.py [--quick] [--out runs/bench] [--n 5,100] [--peers]
+    NUMBA_NUM_THREADS=1 python benchmarks/bench_swarm.py [--quick] [--out runs/bench] [--n 5,100] [--peers | --peers-only]
 
 Same options as ``encircle bench`` (this script sets the single-thread environment before numpy/numba
 load). ``--peers`` also times two peer simulators on the same machine in the same run, each in its own
@@ -52,7 +52,7 @@ def ensure_peer(name: str) -> Path:
     return py
 
 
-def run_peers(out_dir: Path, budget: float = 3.0, max_n: int | None = None) -> list[dict]:
+def run_peers(out_dir: Path, budget: float = 3.0, max_n: int | None = None, per_n_timeout: float = 240.0) -> list[dict]:
     rows = []
     scripts = {"crazyflow": CRAZYFLOW_SCRIPT, "rotorpy": ROTORPY_SCRIPT}
     for name in PEERS:
@@ -64,16 +64,23 @@ def run_peers(out_dir: Path, budget: float = 3.0, max_n: int | None = None) -> l
         script = PEERS_DIR / f"{name}_bench.py"
         script.write_text(scripts[name])
         ns = [n for n in PEERS[name]["ns"] if max_n is None or n <= max_n]
-        proc = subprocess.run([str(py), str(script), ",".join(map(str, ns)), str(budget)], capture_output=True, text=True,
-                              cwd=PEERS_DIR, timeout=900)
-        for line in proc.stdout.splitlines():
-            if line.startswith("{"):
-                r = json.loads(line)
-                r["N_agents_per_s"] = r["N"] / (r["period_ms"] / 1e3)
-                rows.append(r)
-                print(f"peer {r['peer']} N={r['N']}: {r['period_ms']:.3f} ms per 20 Hz period", file=sys.stderr)
-        if proc.returncode != 0:
-            print(f"peer {name} failed: {proc.stderr[-2000:]}", file=sys.stderr)
+        for n in ns:  # one process per N, so a slow N (JAX compile) cannot take the others with it
+            try:
+                proc = subprocess.run([str(py), str(script), str(n), str(budget)], capture_output=True, text=True, cwd=PEERS_DIR,
+                                      timeout=per_n_timeout)
+            except subprocess.TimeoutExpired:
+                print(f"peer {name} N={n}: no result within {per_n_timeout} s; skipped (and larger N)", file=sys.stderr)
+                rows.append({"peer": name, "N": n, "period_ms": None, "note": f"timed out after {per_n_timeout} s"})
+                break
+            for line in proc.stdout.splitlines():
+                if line.startswith("{"):
+                    r = json.loads(line)
+                    r["agent_steps_per_s"] = r["N"] / (r["period_ms"] / 1e3)
+                    rows.append(r)
+                    print(f"peer {r['peer']} N={r['N']}: {r['period_ms']:.3f} ms per 20 Hz period", file=sys.stderr)
+            if proc.returncode != 0:
+                print(f"peer {name} N={n} failed: {proc.stderr[-2000:]}", file=sys.stderr)
+                break
     out_dir.mkdir(parents=True, exist_ok=True)
     if rows:
         keys = list(dict.fromkeys(k for r in rows for k in r))
@@ -82,7 +89,8 @@ def run_peers(out_dir: Path, budget: float = 3.0, max_n: int | None = None) -> l
             w.writeheader()
             w.writerows(rows)
         md = ["| peer | N | ms per 20 Hz period (median) | agent-steps/s |", "|---|---|---|---|"]
-        md += [f"| {r['peer']} | {r['N']:,} | {r['period_ms']:.4g} | {r['N_agents_per_s']:.3g} |" for r in rows]
+        md += [f"| {r['peer']} | {r['N']:,} | " + ("—" if r["period_ms"] is None else f"{r['period_ms']:.4g} | {r['agent_steps_per_s']:.3g}")
+               + (f" ({r['note']})" if r.get("note") else "") + " |" for r in rows]
         (out_dir / "peers.md").write_text("\n".join(md) + "\n")
     return rows
 
@@ -90,15 +98,19 @@ def run_peers(out_dir: Path, budget: float = 3.0, max_n: int | None = None) -> l
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     peers = "--peers" in argv
+    peers_only = "--peers-only" in argv
+    if peers_only:
+        argv.remove("--peers-only")
+        peers = True
     if peers:
-        argv.remove("--peers")
+        argv.remove("--peers") if "--peers" in argv else None
     import typer
 
     from encircle.cli.bench_cmds import bench_cmd
 
     app = typer.Typer(add_completion=False)
     app.command()(bench_cmd)
-    rc = app(argv, standalone_mode=False) or 0
+    rc = 0 if peers_only else (app(argv, standalone_mode=False) or 0)
     if peers:
         out = Path("runs/bench")
         if "--out" in argv:

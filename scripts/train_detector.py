@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     import torch
     from ultralytics import YOLO, settings
 
-    settings.update({"sync": False})
+    settings.update({"sync": False, "runs_dir": str(build / "runs")})  # nothing lands in the repo
     torch.set_num_threads(args.threads)
 
     def restore_threads(_obj) -> None:
@@ -148,8 +148,12 @@ def main(argv=None) -> int:
         int8 = args.out / "yolov5s-synthetic-int8.onnx"
         quantize_conv_int8(fp32, int8, args.data_dir, args.export_imgsz, args.calib_frames)
         print(f"quantized {int8} ({int8.stat().st_size / 1e6:.1f} MB)")
-    info = {"weights": str(weights), "model_cfg": args.model, "train_imgsz": args.imgsz,
-            "export_imgsz": args.export_imgsz, "epochs": args.epochs,
+    import yaml
+
+    run_args = yaml.safe_load((run_dir / "args.yaml").read_text()) if (run_dir / "args.yaml").exists() else {}
+    info = {"weights": str(weights), "model_cfg": args.model, "train_imgsz": run_args.get("imgsz", args.imgsz),
+            "export_imgsz": args.export_imgsz, "epochs": run_args.get("epochs", args.epochs),
+            "train_data": run_args.get("data"),
             "batch": args.batch, "seed": args.seed, "val_seed": args.val_seed, "data_dir": str(args.data_dir)}
     (args.out / "train_info.json").write_text(json.dumps(info, indent=1))
     return 0

@@ -253,3 +253,21 @@ def test_bench_harness_smoke(tmp_path):
     assert lr["records"] == 4 and lr["min_distance_m"] > 0
     pos = np.load(tmp_path / "lr" / "pos.npy", mmap_mode="r")
     assert pos.shape == (4, 7, 3)
+
+
+def test_scenario_backend_field_selects_kernels_with_identical_results():
+    import numpy as np
+
+    from encircle.config.scenario import load_scenario
+    from encircle.kernels import FastHookeFilter, FastRigidBody
+    from encircle.sim.mission import build_mission
+    from encircle.sim.runner import simulate
+
+    over = {"duration_s": 3.0}
+    fast = {**over, "vehicle.backend": "numba", "avoidance.backend": "numba"}
+    m = build_mission(load_scenario("paper-encircle-5v1", fast))
+    assert isinstance(m.vehicle, FastRigidBody) and isinstance(m.avoidance, FastHookeFilter)
+    a = simulate(load_scenario("paper-encircle-5v1", over))
+    b = simulate(load_scenario("paper-encircle-5v1", fast))
+    assert np.abs(a.log.pos - b.log.pos).max() < 1e-9
+    assert np.array_equal(a.log.limited, b.log.limited)

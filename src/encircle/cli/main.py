@@ -290,6 +290,11 @@ from encircle.cli.swarm_cmds import register as _register_swarm  # noqa: E402
 
 _register_swarm(app)
 
+# speed and scale: bench, sweep
+from encircle.cli.bench_cmds import register as _register_bench  # noqa: E402
+
+_register_bench(app)
+
 
 @app.command()
 def locate(

@@ -42,6 +42,7 @@ class VehicleConfig(Strict):
     attitude_omega_rad_s: float = Field(18.0, gt=0, description="attitude loop natural frequency")
     attitude_zeta: float = Field(0.9, gt=0, description="attitude loop damping ratio")
     motor_tau_s: float = Field(0.02, gt=0, description="first-order thrust lag")
+    backend: Literal["numpy", "numba"] = Field("numpy", description="numpy (reference) or numba (compiled kernels, same numbers)")
 
     @field_validator("inertia_kgm2")
     @classmethod
@@ -62,6 +63,7 @@ class AvoidanceConfig(Strict):
     alpha: float = Field(10.0, ge=0, description="spring coefficient α (m³/s²)")
     beta: float = Field(2.0, ge=0, description="damping coefficient β (1/s)")
     min_gap_m: float = Field(0.02, gt=0, description="lower bound on d − Rs (keeps the spring finite)")
+    backend: Literal["numpy", "numba"] = Field("numpy", description="numpy (reference) or numba kernels for Eq. 5 and the control law")
 
     @model_validator(mode="after")
     def _rs_lt_rc(self):

@@ -30,7 +30,10 @@ def make_filter(scn) -> AvoidanceFilter:
     if method == "cbf":
         return CBFFilter(a.Rs_m, b.cbf_gamma, b.cbf_a_brake_mps2, a.Rc_m, b.cbf_a_max_mps2)
     form = "continuous" if method == "hooke-continuous" else a.form
-    return HookeFilter(HookeParams(Rc=a.Rc_m, Rs=a.Rs_m, alpha=a.alpha, beta=a.beta, form=form, min_gap=a.min_gap_m), scn.control.gamma2)
+    cls = HookeFilter
+    if a.backend == "numba":
+        from encircle.kernels import FastHookeFilter as cls
+    return cls(HookeParams(Rc=a.Rc_m, Rs=a.Rs_m, alpha=a.alpha, beta=a.beta, form=form, min_gap=a.min_gap_m), scn.control.gamma2)
 
 
 def baseline_formation(scn, mission, u_nom, pos, vel, active, slot_p, slot_v, slot_a, gamma1):

@@ -101,7 +101,10 @@ def make_vehicle(scn: Scenario):
     v = scn.vehicle
     if v.model == "point_mass":
         return PointMass(v.mass_kg)
-    return RigidBody(
+    cls = RigidBody
+    if v.backend == "numba":
+        from encircle.kernels import FastRigidBody as cls
+    return cls(
         RigidBodyParams(
             mass=v.mass_kg, inertia=tuple(v.inertia_kgm2), attitude_hz=v.attitude_hz, dt=v.physics_dt_s,
             att_omega=v.attitude_omega_rad_s, att_zeta=v.attitude_zeta, motor_tau=v.motor_tau_s,

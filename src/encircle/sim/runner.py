@@ -133,6 +133,11 @@ def simulate(
     dec = scn.log.decimation
     K_log = (K + dec - 1) // dec
     cfg = law_config(scn, m)
+    nominal, fin = nominal_command, finalize
+    if scn.avoidance.backend == "numba":
+        from encircle.kernels import fast_finalize, fast_nominal_command
+
+        nominal, fin = fast_nominal_command, fast_finalize
     sensor = OwnStateSensor(scn.noise, N, rng, T)
     book = SlotBook(m)
     state = SwarmState.at_rest(m.start_pos, m.yaw)
@@ -195,7 +200,7 @@ def simulate(
         # 5. the law, timed
         c0 = time.perf_counter()
         edges = ConsensusEdges(e.recv, e.w, p_meas[e.src], v_meas[e.src], rp[e.src], rv[e.src])
-        u_nom = nominal_command(
+        u_nom = nominal(
             cfg, p_meas, v_meas, m.z_ref, active, m.kp, m.kv, m.pin, rp, rv, ra, chi_p, chi_v, chi_a, edges, hold_pos, hold_vel
         )
         if scn.method in ("apf", "leader-follower"):
@@ -204,7 +209,7 @@ def simulate(
         if hasattr(m.avoidance, "set_speed_cap"):
             m.avoidance.set_speed_cap(v_cap)
         u = m.avoidance.swarm(u_nom, p_meas, v_meas)
-        sp, capped = finalize(cfg, u, v_meas, m.yaw, v_cap)
+        sp, capped = fin(cfg, u, v_meas, m.yaw, v_cap)
         ctl_time[k] = time.perf_counter() - c0
         # distances of the current true state (full rate)
         if N > 1:
