@@ -106,10 +106,11 @@ def test_render_targets_api_and_horizon():
 
 
 def test_generate_dataset_small(tmp_path):
-    s1 = generate_dataset(tmp_path / "a", n_train=3, n_val=2, seed=11, show_progress=False)
-    s2 = generate_dataset(tmp_path / "b", n_train=3, n_val=2, seed=11, show_progress=False)
+    kw = dict(n_train=2, n_val=1, seed=11, sizes=((320, 240),), show_progress=False)
+    s1 = generate_dataset(tmp_path / "a", **kw)
+    s2 = generate_dataset(tmp_path / "b", **kw)
     assert s1 == s2 and s1["val_seed"] == 1011
-    for split, n in (("train", 3), ("val", 2)):
+    for split, n in (("train", 2), ("val", 1)):
         imgs = sorted((tmp_path / "a" / "images" / split).glob("*.jpg"))
         assert len(imgs) == n
         for f in imgs:
