@@ -1,7 +1,7 @@
 """Detector interface (DESIGN §3.6): what every detector returns, and the call it answers.
 
 A detector takes one *frame or view* and returns a list of :class:`Detection`. What a frame is depends on
-the detector: an RGB image ``(H, W, 3) uint8`` for an image detector (e.g. the YOLOv5s ONNX detector in
+the detector: an image ``(H, W, 3) uint8`` (BGR, OpenCV order, unless the detector is told otherwise) for an image detector (e.g. the YOLOv5s ONNX detector in
 ``perception/yolo_onnx.py``), or a :class:`~encircle.perception.camera_detector.CameraView` (true pose and
 targets) for the camera-model detector. Per detection (paper Section 3.3): class, confidence, box, and the
 box-centre pixel ``(u, v)`` that goes into localization (Eq. 37).
