@@ -9,7 +9,6 @@ from typing import Optional
 
 import numpy as np
 import typer
-import yaml
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
@@ -28,19 +27,18 @@ def _fail(msg: str, code: int = 2) -> None:
 
 def parse_sets(sets: list[str]) -> dict:
     """``--set a.b=value`` pairs; values are parsed as YAML (numbers, lists, null...)."""
-    outd = {}
-    for s in sets or []:
-        if "=" not in s:
-            _fail(f"--set {s!r}: expected PATH=VALUE")
-        k, v = s.split("=", 1)
-        outd[k.strip()] = yaml.safe_load(v)
-    return outd
+    from encircle.cli.common import parse_set_options
+
+    try:
+        return parse_set_options(sets)
+    except typer.BadParameter as exc:
+        _fail(str(exc))
 
 
 def _progress() -> Progress:
     return Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-        console=console, transient=False, disable=not console.is_terminal and False,
+        console=console, transient=False,
     )
 
 

@@ -12,17 +12,9 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-import yaml
 
 
-def _sets(sets: list[str] | None) -> dict:
-    out = {}
-    for s in sets or []:
-        if "=" not in s:
-            raise typer.BadParameter(f"--set {s!r}: expected PATH=VALUE")
-        k, v = s.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
+from encircle.cli.common import parse_set_options as _sets  # noqa: E402
 
 
 def _fail(msg: str, code: int = 2):

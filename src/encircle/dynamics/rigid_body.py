@@ -102,7 +102,8 @@ class RigidBody:
         dthrust = (F_cmd - thrust) / self.p.motor_tau
         return vel, acc, deul, domega, dthrust
 
-    def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
+    def _prepare(self, state: SwarmState, T: float) -> tuple[float, int, int]:
+        """(dt, physics steps in T, N); checks dt divides T and starts the actuator state on first use."""
         dt = self.p.dt
         n_steps = int(round(T / dt))
         if abs(n_steps * dt - T) > 1e-9:
@@ -112,6 +113,10 @@ class RigidBody:
             self._thrust = np.full(N, self.mass * GRAVITY)
             self._torque = np.zeros((N, 3))
             self._last_att = state.euler[:, :2].copy()
+        return dt, n_steps, N
+
+    def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
+        dt, n_steps, N = self._prepare(state, T)
         pos, vel, eul, om = state.pos.copy(), state.vel.copy(), state.euler.copy(), state.omega.copy()
         F, tq = self._thrust, self._torque
         Fc = sp.thrust

@@ -133,15 +133,7 @@ class FastRigidBody(RigidBody):
         super().__init__(params)
 
     def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
-        dt = self.p.dt
-        n_steps = int(round(T / dt))
-        if abs(n_steps * dt - T) > 1e-9:
-            raise ValueError(f"physics dt {dt} must divide the control period {T}")
-        N = state.n
-        if self._thrust is None or len(self._thrust) != N:
-            self._thrust = np.full(N, self.mass * GRAVITY)
-            self._torque = np.zeros((N, 3))
-            self._last_att = state.euler[:, :2].copy()
+        dt, n_steps, N = self._prepare(state, T)
         P, V, E, W, F, TQ, LA, max_step = rigid_body_kernel(
             _f64(state.pos), _f64(state.vel), _f64(state.euler), _f64(state.omega), _f64(self._thrust), _f64(self._torque),
             _f64(self._last_att), _f64(np.broadcast_to(sp.roll, (N,))), _f64(np.broadcast_to(sp.pitch, (N,))),

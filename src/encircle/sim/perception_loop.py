@@ -96,14 +96,7 @@ class PerceptionLoop:
         self._yolo_src = {i for i, a in zip(self.recon, self.recon_cfg) if src is None or a.id in src}
 
     def _yolo_detect(self, t, pos, euler, tp, headings):
-        from encircle.perception.render import VehicleTarget
-
-        vehicles = [
-            VehicleTarget(position_ned=(float(p[0]), float(p[1]), 0.0), heading=float(h), length=float(s[0]), width=float(s[1]),
-                          height=float(s[2]), class_id=int(c), target_id=j)
-            for j, (p, h, s, c) in enumerate(zip(tp, headings, self.sizes, self.classes))
-        ]
-        res = self._cam.render(pos, euler, vehicles, noise_seed=int(t * 1000) % (2**31))
+        res = self._cam.render(pos, euler, self._vehicles(tp, headings), noise_seed=int(t * 1000) % (2**31))
         dets = self._yolo.detect(res.image)
         centres = target_centers_from_ground(tp, self.sizes[:, 2], 0.5)
         px, depth = project_points(centres, pos, euler, self.intr, self.mount)
@@ -234,17 +227,22 @@ class PerceptionLoop:
 
     def _render_for_log(self, t, pos, euler, tp, headings):
         try:
-            from encircle.perception.render import SyntheticCamera, VehicleTarget
+            from encircle.perception.render import SyntheticCamera
         except Exception:  # pragma: no cover - renderer unavailable
             return None
         if self._cam is None:
             self._cam = SyntheticCamera(self.intr, self.mount, seed=int(self.scn.seed))
-        vehicles = [
+        return self._cam.render(pos, euler, self._vehicles(tp, headings), noise_seed=1).image
+
+    def _vehicles(self, tp, headings):
+        """The true targets as renderer vehicles (ground footprint centre, heading, size, class)."""
+        from encircle.perception.render import VehicleTarget
+
+        return [
             VehicleTarget(position_ned=(float(p[0]), float(p[1]), 0.0), heading=float(h), length=float(s[0]), width=float(s[1]),
                           height=float(s[2]), class_id=int(c), target_id=j)
             for j, (p, h, s, c) in enumerate(zip(tp, headings, self.sizes, self.classes))
         ]
-        return self._cam.render(pos, euler, vehicles, noise_seed=1).image
 
     # ------------------------------------------------------------------ results
     def arrays(self) -> dict:
