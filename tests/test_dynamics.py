@@ -60,7 +60,7 @@ def _track_moving_target(dt: float) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_halving_integration_step_moves_final_position_less_than_1cm():
-    p1 = _track_moving_target(0.002)
+def test_default_integration_step_is_within_1mm_of_a_4x_finer_one():
+    p1 = _track_moving_target(RigidBodyParams().dt)  # 4 ms, one RK4 step per 250 Hz attitude sample
     p2 = _track_moving_target(0.001)
-    assert np.linalg.norm(p1 - p2) < 0.01
+    assert np.linalg.norm(p1 - p2) < 1e-3

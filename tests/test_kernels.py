@@ -181,9 +181,15 @@ def test_finalize_matches_reference(rng, v_cap):
     _close(fast_finalize(cfg3, U, vel, 0.3, None)[0].accel, sp.accel)
 
 
-@pytest.mark.parametrize("params", [RigidBodyParams(), RigidBodyParams(dt=0.001, attitude_hz=200.0, motor_tau=0.03)])
-def test_rigid_body_matches_reference_over_periods(rng, params):
-    n = 40
+@pytest.mark.parametrize(
+    "params, omega_sd",
+    [(RigidBodyParams(), 0.5), (RigidBodyParams(dt=0.002), 0.5), (RigidBodyParams(dt=0.001, attitude_hz=200.0, motor_tau=0.03), 0.5),
+     # body rates up to ~40 rad/s: angle increments above the series' 0.05 rad, the exact fallback path
+     (RigidBodyParams(), 15.0)],
+    ids=["4ms", "2ms", "1ms-200Hz", "fast-spin"],
+)
+def test_rigid_body_matches_reference_over_periods(rng, params, omega_sd):
+    n = 70  # more than one 64-lane block
     ref, fast = RigidBody(params), FastRigidBody(params)
     assert isinstance(fast, VehicleModel) and fast.name == ref.name
     pos = rng.normal(0, 5, (n, 3))
@@ -191,10 +197,11 @@ def test_rigid_body_matches_reference_over_periods(rng, params):
     s_ref.vel[:] = rng.normal(0, 1, (n, 3))
     s_ref.euler[:, :2] = rng.normal(0, 0.2, (n, 2))
     s_ref.omega[:] = rng.normal(0, 0.5, (n, 3))
+    s_ref.omega[::7] = rng.normal(0, omega_sd, (len(s_ref.omega[::7]), 3))
     s_fast = s_ref.copy()
     cfg = _law_inputs(rng)[0]
     worst = 0.0
-    for period in range(4):  # 25 steps per period, attitude clock every 2 steps: phase alternates
+    for period in range(4):  # 4 ms: 12 steps + 2 ms, then 2 ms + 12 steps; the attitude phase alternates
         U = rng.normal(0, 4, (n, 3))
         sp, _ = finalize(cfg, U, s_ref.vel, s_ref.euler[:, 2], None)
         s_ref, i_ref = ref.step(s_ref, sp, 0.05)
@@ -206,9 +213,39 @@ def test_rigid_body_matches_reference_over_periods(rng, params):
         _close(i_fast.max_attitude_step, i_ref.max_attitude_step)
         _close(fast._thrust, ref._thrust)
         _close(fast._torque, ref._torque)
-        assert fast._k == ref._k
+        assert fast._t_ns == ref._t_ns == (period + 1) * 50_000_000
     fast.reset()
-    assert fast._k == 0 and fast._thrust is None
+    assert fast._t_ns == 0 and fast._thrust is None
+
+
+def test_rigid_body_schedule_follows_the_model_clock():
+    rb = RigidBody()  # dt 4 ms = the 250 Hz attitude period, 50 ms control period
+    first, _ = rb.schedule(0.05), None
+    hs, ticks = first
+    np.testing.assert_allclose(hs, [0.004] * 12 + [0.002])
+    assert ticks.all()
+    rb._t_ns = 50_000_000
+    hs, ticks = rb.schedule(0.05)
+    np.testing.assert_allclose(hs, [0.002] + [0.004] * 12)
+    assert not ticks[0] and ticks[1:].all()  # 50 ms is not on the 4 ms grid; 52 ms is
+    rb2 = RigidBody(RigidBodyParams(dt=0.002))
+    hs, ticks = rb2.schedule(0.05)
+    np.testing.assert_allclose(hs, [0.002] * 25)
+    assert (ticks == (np.arange(25) % 2 == 0)).all()
+    with pytest.raises(ValueError, match="divide the attitude"):
+        RigidBody(RigidBodyParams(dt=0.003))
+
+
+def test_sincos_matches_libm():
+    from encircle.kernels.rigid_body import _sincos
+    from numba import njit
+
+    f = njit(lambda x: _sincos(x))
+    xs = np.concatenate([np.linspace(-7, 7, 2001), np.random.default_rng(0).uniform(-1e5, 1e5, 2000),
+                         np.arange(-8, 9) * np.pi / 4])
+    for x in xs:
+        s, c = f(x)
+        assert abs(s - np.sin(x)) <= 2e-15 * max(1.0, abs(x) * 1e-5) and abs(c - np.cos(x)) <= 2e-15 * max(1.0, abs(x) * 1e-5)
 
 
 @pytest.mark.parametrize("form", ["paper", "continuous"])

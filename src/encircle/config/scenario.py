@@ -38,7 +38,7 @@ class VehicleConfig(Strict):
     max_accel_mps2: float = Field(6.0, gt=0, description="norm limit on the combined acceleration command")
     max_speed_mps: float = Field(15.0, gt=0, description="physical speed limit, also used to validate messages")
     attitude_hz: float = Field(250.0, gt=0, description="attitude controller rate")
-    physics_dt_s: float = Field(0.002, gt=0, le=0.01, description="RK4 step of the rigid-body model")
+    physics_dt_s: float = Field(0.004, gt=0, le=0.01, description="RK4 step of the rigid-body model (divides the attitude period; a control period may end between two steps)")
     attitude_omega_rad_s: float = Field(18.0, gt=0, description="attitude loop natural frequency")
     attitude_zeta: float = Field(0.9, gt=0, description="attitude loop damping ratio")
     motor_tau_s: float = Field(0.02, gt=0, description="first-order thrust lag")
@@ -452,9 +452,10 @@ class Scenario(Strict):
             raise ValueError("control.period_s: longer than the run")
         if self.vehicle.model == "rigid_body":
             n_att = 1.0 / (self.vehicle.attitude_hz * self.vehicle.physics_dt_s)
-            n_ctl = self.control.period_s / self.vehicle.physics_dt_s
-            if abs(n_att - round(n_att)) > 1e-9 or abs(n_ctl - round(n_ctl)) > 1e-9:
-                raise ValueError("vehicle.physics_dt_s: must divide the attitude period and control.period_s")
+            if abs(n_att - round(n_att)) > 1e-9:
+                raise ValueError(
+                    f"vehicle.physics_dt_s: {self.vehicle.physics_dt_s} s does not divide the attitude period "
+                    f"1/{self.vehicle.attitude_hz} s")
         return self
 
 

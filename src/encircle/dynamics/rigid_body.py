@@ -7,8 +7,15 @@ State per agent: p, v (NED), Ψ = (φ, θ, ψ) ZYX Euler, Ω body rates (FRD)::
 The attitude controller runs at ``attitude_hz`` (default 250 Hz) on its own clock, holding the torque
 between its samples (zero-order hold): ``Γ = J (K_p (Ψ_d − Ψ) − K_d Ω) + Ω × JΩ`` with the angle error
 mapped to body rates through ``Y(Ψ)⁻¹``, and the body-rate and torque limits applied. Thrust follows
-the set-point through a first-order motor lag. Integration: classical RK4 with step ``dt``
-(default 2 ms; ``dt`` must divide the attitude period and the control period).
+the set-point through a first-order motor lag.
+
+Integration: classical RK4 on the model's own clock (integer nanoseconds, so nothing drifts): steps of
+``dt`` (default 4 ms, one per 250 Hz attitude sample; ``dt`` must divide the attitude period) ending on
+the multiples of ``dt``, and a shorter step where a control period ends between two of them. A 20 Hz
+period of 50 ms is 12.5 steps of 4 ms, so periods alternate 12 full steps + 2 ms and 2 ms + 12 full
+steps (13 RK4 steps each). The attitude controller samples at the start of every step that begins on
+its 250 Hz grid. :meth:`RigidBody.schedule` gives the steps of a period; the numba kernel takes the
+same schedule.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ class RigidBodyParams:
     mass: float = 1.5  # kg
     inertia: tuple[float, float, float] = (0.029, 0.029, 0.055)  # kg m², diag(J)
     attitude_hz: float = 250.0
-    dt: float = 0.002  # s, RK4 step
+    dt: float = 0.004  # s, RK4 step (divides the attitude period)
     att_omega: float = 18.0  # rad/s, attitude loop natural frequency
     att_zeta: float = 0.9
     max_rate: float = np.deg2rad(220.0)  # rad/s, body-rate limit of the inner loop
@@ -58,19 +65,42 @@ class RigidBody:
         self.p = params
         self.mass = params.mass
         self.J = np.asarray(params.inertia, dtype=float)
-        self.n_att = int(round(1.0 / (params.attitude_hz * params.dt)))
-        if abs(self.n_att * params.dt * params.attitude_hz - 1.0) > 1e-9:
-            raise ValueError("dt must divide the attitude-loop period")
+        self._dt_ns = int(round(params.dt * 1e9))
+        self._tick_ns = int(round(1e9 / params.attitude_hz))
+        if self._dt_ns <= 0 or self._tick_ns % self._dt_ns != 0 or abs(self._tick_ns - 1e9 / params.attitude_hz) > 1e-3:
+            raise ValueError(f"dt {params.dt} s must divide the attitude-loop period 1/{params.attitude_hz} s")
         self._thrust: np.ndarray | None = None
         self._torque: np.ndarray | None = None
-        self._k = 0  # physics-step counter, phase of the attitude clock
+        self._t_ns = 0  # model clock (ns): where the steps and the attitude samples fall
         self._last_att: np.ndarray | None = None
+        self._schedules: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def reset(self) -> None:
         self._thrust = None
         self._torque = None
-        self._k = 0
+        self._t_ns = 0
         self._last_att = None
+
+    def schedule(self, T: float) -> tuple[np.ndarray, np.ndarray]:
+        """RK4 step sizes (s) and attitude-sample flags for the next period of ``T`` seconds from the
+        model clock (steps end on multiples of ``dt`` and at the period's end; a sample before every
+        step that starts on the attitude grid). Does not advance the clock."""
+        T_ns = int(round(T * 1e9))
+        if T_ns <= 0 or abs(T_ns - T * 1e9) > 1e-3:
+            raise ValueError(f"control period {T} s must be a positive whole number of nanoseconds")
+        key = (self._t_ns % self._tick_ns, T_ns)
+        sch = self._schedules.get(key)
+        if sch is None:
+            a, t1 = key[0], key[0] + T_ns
+            hs, ticks = [], []
+            while a < t1:
+                b = min((a // self._dt_ns + 1) * self._dt_ns, t1)
+                hs.append((b - a) * 1e-9)
+                ticks.append(a % self._tick_ns == 0)
+                a = b
+            sch = (np.array(hs), np.array(ticks, dtype=np.bool_))
+            self._schedules[key] = sch
+        return sch
 
     def _attitude_control(self, euler, omega, sp: AttitudeSetpoint) -> np.ndarray:
         w, z = self.p.att_omega, self.p.att_zeta
@@ -102,27 +132,26 @@ class RigidBody:
         dthrust = (F_cmd - thrust) / self.p.motor_tau
         return vel, acc, deul, domega, dthrust
 
-    def _prepare(self, state: SwarmState, T: float) -> tuple[float, int, int]:
-        """(dt, physics steps in T, N); checks dt divides T and starts the actuator state on first use."""
-        dt = self.p.dt
-        n_steps = int(round(T / dt))
-        if abs(n_steps * dt - T) > 1e-9:
-            raise ValueError(f"physics dt {dt} must divide the control period {T}")
+    def _prepare(self, state: SwarmState, T: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """(step sizes, attitude-sample flags, N) of the period; advances the clock and starts the
+        actuator state on first use."""
+        hs, ticks = self.schedule(T)
+        self._t_ns += int(round(T * 1e9))
         N = state.n
         if self._thrust is None or len(self._thrust) != N:
             self._thrust = np.full(N, self.mass * GRAVITY)
             self._torque = np.zeros((N, 3))
             self._last_att = state.euler[:, :2].copy()
-        return dt, n_steps, N
+        return hs, ticks, N
 
     def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
-        dt, n_steps, N = self._prepare(state, T)
+        hs, ticks, N = self._prepare(state, T)
         pos, vel, eul, om = state.pos.copy(), state.vel.copy(), state.euler.copy(), state.omega.copy()
         F, tq = self._thrust, self._torque
         Fc = sp.thrust
         max_step = np.zeros(2)
-        for _ in range(n_steps):
-            if self._k % self.n_att == 0:
+        for dt, tick in zip(hs, ticks):
+            if tick:
                 tq = self._attitude_control(eul, om, sp)
                 d = np.abs(eul[:, :2] - self._last_att).max(axis=0)
                 max_step = np.maximum(max_step, d)
@@ -135,6 +164,5 @@ class RigidBody:
                 x + dt / 6.0 * (a + 2 * b + 2 * c + d)
                 for x, a, b, c, d in zip((pos, vel, eul, om, F), k1, k2, k3, k4)
             )
-            self._k += 1
         self._thrust, self._torque = F, tq
         return SwarmState(pos, vel, eul, om), StepInfo(max_attitude_step=max_step)

@@ -22,7 +22,17 @@ _Z3 = np.zeros((1, 3))
 
 
 def _f64(a) -> np.ndarray:
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a  # the common case, without numpy's call overhead
     return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _vec(x, n: int) -> np.ndarray:
+    """``x`` (scalar or (n,)) as a contiguous float64 (n,) array, without a copy when it already is one."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape == (n,) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, (n,)))
 
 
 def _hp(prm: HookeParams):
@@ -114,7 +124,7 @@ def fast_finalize(cfg: LawConfig, U, vel, yaw, v_cap: float | None, horizon: flo
                   min_thrust_frac: float = 0.1) -> tuple[AttitudeSetpoint, np.ndarray]:
     """:func:`encircle.control.law.finalize` (defaults of ``speed_capped_accel`` / ``accel_to_attitude``)."""
     U = _f64(U)
-    yaw = np.ascontiguousarray(np.broadcast_to(np.asarray(yaw, dtype=float), U.shape[:1]))
+    yaw = _vec(yaw, U.shape[0])
     roll, pitch, yaw_o, thrust, accel, flags, capped = finalize_kernel(
         U, _f64(vel), yaw, float(cfg.a_max), float(cfg.period), 0.0 if v_cap is None else float(v_cap), v_cap is not None,
         float(horizon), float(cfg.mass), float(cfg.max_tilt), 0.0 if cfg.max_thrust is None else float(cfg.max_thrust),
@@ -131,18 +141,16 @@ class FastRigidBody(RigidBody):
 
     def __init__(self, params: RigidBodyParams = RigidBodyParams()):
         super().__init__(params)
+        self._J = _f64(self.J)
 
     def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
-        dt, n_steps, N = self._prepare(state, T)
-        P, V, E, W, F, TQ, LA, max_step = rigid_body_kernel(
-            _f64(state.pos), _f64(state.vel), _f64(state.euler), _f64(state.omega), _f64(self._thrust), _f64(self._torque),
-            _f64(self._last_att), _f64(np.broadcast_to(sp.roll, (N,))), _f64(np.broadcast_to(sp.pitch, (N,))),
-            _f64(np.broadcast_to(sp.yaw, (N,))), _f64(np.broadcast_to(sp.thrust, (N,))), n_steps, float(dt), int(self._k),
-            int(self.n_att), float(self.mass), _f64(self.J), float(GRAVITY), float(self.p.motor_tau), float(self.p.att_omega),
-            float(self.p.att_zeta), float(self.p.max_rate),
+        hs, ticks, N = self._prepare(state, T)
+        # self._thrust, _torque, _last_att: the model's own float64 arrays (made by _prepare), updated in place
+        P, V, E, W, max_step = rigid_body_kernel(
+            _f64(state.pos), _f64(state.vel), _f64(state.euler), _f64(state.omega), self._thrust, self._torque,
+            self._last_att, _vec(sp.roll, N), _vec(sp.pitch, N), _vec(sp.yaw, N), _vec(sp.thrust, N), hs, ticks,
+            self.mass, self._J, GRAVITY, self.p.motor_tau, self.p.att_omega, self.p.att_zeta, self.p.max_rate,
         )
-        self._k += n_steps
-        self._thrust, self._torque, self._last_att = F, TQ, LA
         return SwarmState(P, V, E, W), StepInfo(max_attitude_step=max_step)
 
 
