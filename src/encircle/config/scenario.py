@@ -305,6 +305,9 @@ class YoloPathConfig(Strict):
     every_n: int = Field(1, ge=1, description="run the detector every n control periods")
     conf_threshold: float = Field(0.25, gt=0, lt=1)
     association_px: float = Field(40.0, gt=0, description="a detection is labelled with the target whose true centre projects within this many px (simulation only, for metrics)")
+    localize: Literal["box_fit", "centre"] = Field(
+        "box_fit", description="box_fit: fit a class-sized 3-D box to the detected box (perception/boxfit.py); centre: the box "
+        "centre pixel through Eqs. 37-41")
 
 
 class PerceptionConfig(Strict):

@@ -1,0 +1,116 @@
+"""Box-fit localization: the ground position of a vehicle from its detection *box*, not its box centre.
+
+Why: Eqs. 37–41 localize one pixel, the projection of the target's centre at height ``ι_ht · H``. An
+image detector gives a bounding box, and seen obliquely (45° tilt) a vehicle's box spans its roof and
+the side facing the camera, so the box centre is not the projection of the 3-D centre: at 16 m the
+ray through the box centre meets the plane ``z = −ι_ht H`` about 0.8 m from the vehicle (towards or
+away from the camera, depending on the heading), a bias no filter removes.
+
+Model: the vehicle is a box of its class's nominal size ``(L, W, H)`` (:data:`NOMINAL_SIZE_LWH`, the
+means of the synthetic camera's ranges; pass real sizes for real vehicles) standing on the ground plane,
+centred at ``(n, e)`` with heading ``ψ``. Its 8 corners are projected with the camera model
+(:func:`encircle.perception.camera.project_points`), and the axis-aligned rectangle around them,
+clipped to the image like a detector's box, is compared with the detected box. ``(n, e, ψ)`` minimize
+the squared differences of the four box edges (``scipy.optimize.least_squares``, started from the
+centre-pixel localization and four headings; the box is symmetric under ``ψ + π``). The result is the
+horizontal position of the vehicle's centre; its height is the plane's.
+
+Edges on the image border carry no information (the detector clips there, so does the model); a box
+seen nearly from above constrains the heading weakly, but then the box centre is nearly unbiased anyway.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from encircle.perception.camera import CameraIntrinsics, CameraMount, project_points
+
+# class id -> nominal (length, width, height) m: means of encircle.perception.render.random_vehicle's
+# ranges (car: 70 % saloon 3.7–4.9 × 1.65–1.9 × 1.35–1.6, 30 % SUV 4.5–5.3 × 1.8–2.0 × 1.7–2.0)
+NOMINAL_SIZE_LWH: dict[int, tuple[float, float, float]] = {
+    0: (0.7 * 4.3 + 0.3 * 4.9, 0.7 * 1.775 + 0.3 * 1.9, 0.7 * 1.475 + 0.3 * 1.85),
+    1: (8.0, 2.425, 3.15),
+    2: (11.25, 2.5, 3.1),
+}
+
+_UNIT_CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (0.0, 1.0)])
+
+
+@dataclass(frozen=True)
+class BoxFit:
+    position_ned: np.ndarray  # (3,) the vehicle centre's ground position, z = the ground's
+    heading: float  # rad, modulo π
+    rms_px: float  # RMS of the four edge residuals at the solution
+    ok: bool  # the solver converged and the fit explains the box (rms_px below the caller's bound)
+
+
+def box_corners(ne: np.ndarray, heading: float, size_lwh, ground_z: float = 0.0) -> np.ndarray:
+    """The 8 corners (NED) of a box of ``size_lwh`` on the plane ``z = ground_z`` (up is −z)."""
+    L, W, H = size_lwh
+    c, s = np.cos(heading), np.sin(heading)
+    local = _UNIT_CORNERS * np.array([L, W, H])
+    out = np.empty((8, 3))
+    out[:, 0] = ne[0] + c * local[:, 0] - s * local[:, 1]
+    out[:, 1] = ne[1] + s * local[:, 0] + c * local[:, 1]
+    out[:, 2] = ground_z - local[:, 2]
+    return out
+
+
+def projected_box(ne, heading, size_lwh, pos_ned, euler, intr: CameraIntrinsics, mount: CameraMount,
+                  ground_z: float = 0.0) -> np.ndarray:
+    """The clipped image rectangle ``(x1, y1, x2, y2)`` of the box (NaN if a corner is behind the camera)."""
+    px, depth = project_points(box_corners(np.asarray(ne, float), float(heading), size_lwh, ground_z), pos_ned, euler, intr, mount)
+    if not np.all(depth > 0):
+        return np.full(4, np.nan)
+    x1, y1 = px.min(axis=0)
+    x2, y2 = px.max(axis=0)
+    return np.array([np.clip(x1, 0, intr.width), np.clip(y1, 0, intr.height), np.clip(x2, 0, intr.width),
+                     np.clip(y2, 0, intr.height)])
+
+
+def fit_box(
+    box_xyxy,
+    class_id: int,
+    pos_ned: np.ndarray,
+    euler: np.ndarray,
+    intr: CameraIntrinsics,
+    mount: CameraMount,
+    init_ne: np.ndarray,
+    size_lwh: tuple[float, float, float] | None = None,
+    ground_z: float = 0.0,
+    max_rms_px: float = 8.0,
+) -> BoxFit:
+    """Fit ``(n, e, ψ)`` of a class-sized box to a detected box (see the module docstring).
+
+    ``init_ne``: the starting position, e.g. the centre-pixel localization. ``ok`` is False (and the
+    caller should keep its centre-pixel estimate) when no start converges to an RMS edge error below
+    ``max_rms_px``.
+    """
+    size = NOMINAL_SIZE_LWH.get(int(class_id), NOMINAL_SIZE_LWH[0]) if size_lwh is None else tuple(size_lwh)
+    det = np.asarray(box_xyxy, dtype=float)
+    pos_ned = np.asarray(pos_ned, float)
+    euler = np.asarray(euler, float)
+    big = 10.0 * (intr.width + intr.height)
+
+    def resid(x):
+        r = projected_box(x[:2], x[2], size, pos_ned, euler, intr, mount, ground_z) - det
+        return np.where(np.isfinite(r), r, big)
+
+    best = None
+    x0 = np.asarray(init_ne, float)[:2]
+    for h0 in (0.0, np.pi / 4, np.pi / 2, 3 * np.pi / 4):
+        try:
+            sol = least_squares(resid, np.array([x0[0], x0[1], h0]), x_scale=np.array([1.0, 1.0, 0.5]),
+                                diff_step=1e-4, max_nfev=200)
+        except ValueError:  # pragma: no cover - non-finite start
+            continue
+        if best is None or sol.cost < best.cost:
+            best = sol
+    if best is None:
+        return BoxFit(np.array([x0[0], x0[1], ground_z]), 0.0, np.inf, False)
+    rms = float(np.sqrt(2.0 * best.cost / 4.0))
+    heading = float(np.mod(best.x[2], np.pi))
+    return BoxFit(np.array([best.x[0], best.x[1], ground_z]), heading, rms, bool(best.success and rms <= max_rms_px))

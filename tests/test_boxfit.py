@@ -1,0 +1,63 @@
+"""Box-fit localization (perception/boxfit.py): exact on synthetic boxes, and better than the box centre
+on the synthetic camera's frames."""
+
+import numpy as np
+import pytest
+
+from encircle.perception.boxfit import fit_box, projected_box
+from encircle.perception.camera import CameraIntrinsics, CameraMount
+from encircle.perception.localize import localize_pixels_nan
+
+INTR = CameraIntrinsics.from_fov(640, 480, 70.0)
+MOUNT = CameraMount()
+
+
+def _view(rng, alt_range=(6.0, 18.0)):
+    alt = rng.uniform(*alt_range)
+    yaw = rng.uniform(-np.pi, np.pi)
+    pos = np.array([rng.normal(0, 5), rng.normal(0, 5), -alt])
+    eul = np.array([rng.normal(0, 0.03), rng.normal(0, 0.03), yaw])
+    gp = pos[:2] + np.array([np.cos(yaw), np.sin(yaw)]) * alt * rng.uniform(0.8, 1.2) + rng.normal(0, 1.0, 2)
+    return pos, eul, gp
+
+
+def test_fit_recovers_an_exact_box():
+    rng = np.random.default_rng(1)
+    done = 0
+    for _ in range(20):
+        pos, eul, gp = _view(rng)
+        size, heading = (4.4, 1.8, 1.5), rng.uniform(0, np.pi)
+        box = projected_box(gp, heading, size, pos, eul, INTR, MOUNT)
+        if not np.all(np.isfinite(box)) or box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478:
+            continue
+        f = fit_box(box, 0, pos, eul, INTR, MOUNT, gp + rng.normal(0, 0.7, 2), size_lwh=size)
+        assert f.ok and f.rms_px < 1e-3
+        assert np.hypot(*(f.position_ned[:2] - gp)) < 1e-3
+        done += 1
+    assert done >= 10
+
+
+@pytest.mark.slow
+def test_fit_beats_the_box_centre_on_rendered_frames():
+    from encircle.perception.render import SyntheticCamera, random_vehicle
+
+    cam = SyntheticCamera(INTR, MOUNT, seed=3)
+    rng = np.random.default_rng(5)
+    e_centre, e_fit = [], []
+    for trial in range(40):
+        pos, eul, gp = _view(rng)
+        v = random_vehicle(rng, gp, rng.uniform(-np.pi, np.pi), target_id=0)
+        labs = [lb for lb in cam.render(pos, eul, [v], noise_seed=trial).labels if lb.labelled]
+        if not labs:
+            continue
+        box = labs[0].box_xyxy
+        if box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478:
+            continue
+        c = np.array([[(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]])
+        p0, _ = localize_pixels_nan(c, pos[None], eul[None], INTR, MOUNT, target_height_m=v.height, iota_ht=0.5)
+        f = fit_box(box, v.class_id, pos, eul, INTR, MOUNT, p0[0, :2], size_lwh=(v.length, v.width, v.height))
+        e_centre.append(np.hypot(*(p0[0, :2] - gp)))
+        e_fit.append(np.hypot(*(f.position_ned[:2] - gp)))
+    assert len(e_fit) >= 20
+    # measured: mean 0.64 m from the box centre, 0.25 m from the fit
+    assert np.mean(e_fit) < 0.6 * np.mean(e_centre)
