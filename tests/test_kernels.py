@@ -119,6 +119,38 @@ def test_fast_filter_is_an_avoidance_filter_and_matches(rng):
     _close(f.edges(u, pos, vel, recv, pos[src], vel[src]), g.swarm(u, pos, vel))
 
 
+@pytest.mark.parametrize("form", ["paper", "continuous"])
+def test_verlet_list_filter_matches_reference_while_the_swarm_moves(rng, form):
+    """The filter keeps its pair list between calls; over 60 steps of random motion (some agents fast
+    enough to force rebuilds, a few jumps) it matches the from-scratch reference every step."""
+    prm = HookeParams(form=form)
+    f, g = FastHookeFilter(prm, gamma2=1.0), HookeFilter(prm, gamma2=1.0)
+    pos, vel = swarm_state(rng, 300, 6.0)
+    u = np.zeros((300, 3))
+    for k in range(60):
+        pos = pos + rng.normal(0, 0.03, pos.shape)  # ~5 cm per step
+        if k % 20 == 19:
+            pos[rng.integers(300)] += 5.0  # a jump: must trigger a rebuild at once
+        _close(f.swarm(u, pos, vel), g.swarm(u, pos, vel))
+    assert 2 <= f.pair_list.rebuilds < 60  # reused most steps, rebuilt when needed
+    # N changes: rebuilt, still right
+    _close(f.swarm(u[:100], pos[:100], vel[:100]), g.swarm(u[:100], pos[:100], vel[:100]))
+
+
+def test_verlet_pairs_contains_every_pair_within_radius(rng):
+    from encircle.kernels import VerletPairs
+
+    vp = VerletPairs(2.2, skin=0.5)
+    pos, _ = swarm_state(rng, 400, 6.0)
+    for _ in range(30):
+        pos = pos + rng.uniform(-0.04, 0.04, pos.shape)
+        have = {tuple(p) for p in np.sort(vp.pairs(pos), axis=1)}
+        need = {tuple(p) for p in pairs_within(pos, 2.2)}
+        assert need <= have
+    with pytest.raises(ValueError):
+        VerletPairs(0.0)
+
+
 def _law_inputs(rng, n=50, hunters_frac=0.8, ff=False):
     pos = rng.normal(0, 10, (n, 3))
     vel = rng.normal(0, 1, (n, 3))

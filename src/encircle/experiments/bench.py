@@ -156,13 +156,20 @@ class NumbaPath(NumpyPath):
     name = "numba"
 
     def __init__(self, sw, prm, v_cap=1.2):
-        from encircle.kernels import FastHookeFilter, FastRigidBody
+        from encircle.kernels import FastHookeFilter, FastRigidBody, VerletPairs
 
         super().__init__(sw, prm, v_cap)
         self.filter = FastHookeFilter(prm, 1.0)
         self.vehicle = FastRigidBody(RigidBodyParams())
+        self.pair_list = VerletPairs(prm.Rc)  # its own list: the pair timing pays its own rebuilds
 
     def pair_force(self, pos, vel):
+        from encircle.kernels import fast_hooke_list
+
+        return fast_hooke_list(pos, vel, self.prm, self.pair_list.pairs(pos))
+
+    def pair_force_hash(self, pos, vel):
+        """From scratch every call (spatial hash, no list): what a Verlet rebuild costs."""
         from encircle.kernels import fast_hooke_swarm
 
         return fast_hooke_swarm(pos, vel, self.prm)
@@ -186,9 +193,16 @@ def time_path(path: NumpyPath, repeats: int, budget_s: float) -> dict:
     sp = path.law(state.pos, state.vel)  # warm-up (compile / caches)
     path.dynamics(state, sp)
     path.pair_force(state.pos, state.vel)
-    t_pair, t_law, t_full = [], [], []
+    hash_fn = getattr(path, "pair_force_hash", None)
+    if hash_fn is not None:
+        hash_fn(state.pos, state.vel)
+    t_pair, t_law, t_full, t_hash = [], [], [], []
     t_end = time.perf_counter() + budget_s
     for r in range(repeats):
+        if hash_fn is not None:
+            h0 = time.perf_counter()
+            hash_fn(state.pos, state.vel)
+            t_hash.append(time.perf_counter() - h0)
         c0 = time.perf_counter()
         path.pair_force(state.pos, state.vel)
         c1 = time.perf_counter()
@@ -201,8 +215,15 @@ def time_path(path: NumpyPath, repeats: int, budget_s: float) -> dict:
         t_full.append(c3 - c1)
         if r >= 2 and c3 > t_end:
             break
-    return {"full_s": statistics.median(t_full), "law_s": statistics.median(t_law), "pair_s": statistics.median(t_pair),
-            "repeats": len(t_full)}
+    out = {"full_s": statistics.median(t_full), "law_s": statistics.median(t_law), "pair_s": statistics.median(t_pair),
+           "full_mean_s": statistics.fmean(t_full), "law_mean_s": statistics.fmean(t_law), "pair_mean_s": statistics.fmean(t_pair),
+           "repeats": len(t_full)}
+    if t_hash:
+        out["pair_hash_s"] = statistics.median(t_hash)
+    lists = [x for x in (getattr(path, "pair_list", None), getattr(path.filter, "pair_list", None)) if x is not None]
+    if lists:
+        out["list_rebuilds"] = lists[-1].rebuilds  # the filter's list: rebuilds over warm-up + repetitions
+    return out
 
 
 def machine_info() -> dict:
@@ -236,8 +257,15 @@ def run_bench(ns=DEFAULT_NS, backends=("numpy", "numba"), repeats: int = 30, bud
         for b in backends:
             r = time_path(PATHS[b](sw, prm), repeats, budget_s)
             row.update({f"{b}_full_ms": 1e3 * r["full_s"], f"{b}_law_ms": 1e3 * r["law_s"], f"{b}_pair_ms": 1e3 * r["pair_s"],
+                        f"{b}_full_mean_ms": 1e3 * r["full_mean_s"], f"{b}_law_mean_ms": 1e3 * r["law_mean_s"],
+                        f"{b}_pair_mean_ms": 1e3 * r["pair_mean_s"],
                         f"{b}_pair_ns_per_agent": 1e9 * r["pair_s"] / n, f"{b}_agent_steps_per_s": n / r["full_s"],
                         f"{b}_repeats": r["repeats"]})
+            if "pair_hash_s" in r:
+                row[f"{b}_pair_hash_ms"] = 1e3 * r["pair_hash_s"]
+                row[f"{b}_pair_hash_ns_per_agent"] = 1e9 * r["pair_hash_s"] / n
+            if "list_rebuilds" in r:
+                row[f"{b}_list_rebuilds"] = r["list_rebuilds"]
         if "numpy" in backends and "numba" in backends:
             for k in ("full", "law", "pair"):
                 row[f"speedup_{k}"] = row[f"numpy_{k}_ms"] / row[f"numba_{k}_ms"]
@@ -250,7 +278,7 @@ def run_bench(ns=DEFAULT_NS, backends=("numpy", "numba"), repeats: int = 30, bud
 def format_row(row: dict, backends) -> str:
     s = f"N={row['N']:>7}"
     for b in backends:
-        s += (f" | {b}: full {row[f'{b}_full_ms']:9.3f} ms law {row[f'{b}_law_ms']:8.3f} ms pair {row[f'{b}_pair_ms']:8.3f} ms"
+        s += (f" | {b}: full {row[f'{b}_full_ms']:9.3f} ms (mean {row[f'{b}_full_mean_ms']:9.3f}) law {row[f'{b}_law_ms']:8.3f} ms pair {row[f'{b}_pair_ms']:8.3f} ms"
               f" ({row[f'{b}_pair_ns_per_agent']:6.0f} ns/agent) {row[f'{b}_agent_steps_per_s']:.3g} agent-steps/s")
     if "speedup_full" in row:
         s += f" | speedup full ×{row['speedup_full']:.1f} law ×{row['speedup_law']:.1f} pair ×{row['speedup_pair']:.1f}"
@@ -261,15 +289,21 @@ def markdown_table(res: dict) -> str:
     b = res["backends"]
     head = ["N"]
     for x in b:
-        head += [f"{x} full (ms)", f"{x} law (ms)", f"{x} pair (ms)", f"{x} pair ns/agent", f"{x} agent-steps/s"]
+        head += [f"{x} full (ms) median / mean", f"{x} law (ms)", f"{x} pair (ms) median / mean", f"{x} pair ns/agent",
+                 f"{x} agent-steps/s"]
+        if any(f"{x}_pair_hash_ms" in r for r in res["rows"]):
+            head += [f"{x} pair from scratch ns/agent", f"{x} list rebuilds"]
     if len(b) == 2:
         head += ["×full", "×law", "×pair"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in res["rows"]:
         c = [f"{r['N']:,}"]
         for x in b:
-            c += [f"{r[f'{x}_full_ms']:.4g}", f"{r[f'{x}_law_ms']:.4g}", f"{r[f'{x}_pair_ms']:.4g}",
+            c += [f"{r[f'{x}_full_ms']:.4g} / {r.get(f'{x}_full_mean_ms', float('nan')):.4g}", f"{r[f'{x}_law_ms']:.4g}",
+                  f"{r[f'{x}_pair_ms']:.4g} / {r.get(f'{x}_pair_mean_ms', float('nan')):.4g}",
                   f"{r[f'{x}_pair_ns_per_agent']:.0f}", f"{r[f'{x}_agent_steps_per_s']:.3g}"]
+            if f"{x}_pair_hash_ms" in r:
+                c += [f"{r[f'{x}_pair_hash_ns_per_agent']:.0f}", f"{r.get(f'{x}_list_rebuilds', '')} / {r[f'{x}_repeats']}"]
         if len(b) == 2:
             c += [f"{r['speedup_full']:.1f}", f"{r['speedup_law']:.1f}", f"{r['speedup_pair']:.1f}"]
         lines.append("| " + " | ".join(c) + " |")

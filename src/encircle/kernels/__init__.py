@@ -4,7 +4,8 @@ The pure-numpy laws in :mod:`encircle.control` and :mod:`encircle.dynamics` stay
 reference; these kernels compute the same numbers (tests hold them within 1e-9) and are selected by
 a switch. Drop-in components with the interfaces the simulator already uses:
 
-* :class:`FastHookeFilter` – an ``AvoidanceFilter`` (Eq. 5 + Eq. 35), pair search by a spatial hash;
+* :class:`FastHookeFilter` – an ``AvoidanceFilter`` (Eq. 5 + Eq. 35), pair search by a spatial hash,
+  kept between periods as a Verlet list (:class:`VerletPairs`);
 * :class:`FastRigidBody` – a ``VehicleModel`` (Eqs. 1–3, RK4, 250 Hz attitude loop);
 * :func:`fast_nominal_command`, :func:`fast_finalize` – the two other steps of ``control/law.py``.
 
@@ -16,8 +17,10 @@ Every kernel is compiled with ``cache=True``: the first call in a fresh environm
 from encircle.kernels.fast import (  # noqa: F401
     FastHookeFilter,
     FastRigidBody,
+    VerletPairs,
     fast_consensus_accel,
     fast_finalize,
+    fast_hooke_list,
     fast_hooke_pair_accel,
     fast_hooke_swarm,
     fast_nominal_command,

@@ -15,7 +15,15 @@ from encircle.dynamics.rigid_body import RigidBody, RigidBodyParams
 from encircle.frames import GRAVITY
 from encircle.kernels.attitude import finalize_kernel
 from encircle.kernels.consensus import consensus_kernel, nominal_kernel
-from encircle.kernels.hooke import form_code, hooke_edges_kernel, hooke_swarm_kernel, nearest_within_kernel, pairs_within_kernel
+from encircle.kernels.hooke import (
+    form_code,
+    hooke_edges_kernel,
+    hooke_list_kernel,
+    hooke_swarm_kernel,
+    moved_more_than,
+    nearest_within_kernel,
+    pairs_within_kernel,
+)
 from encircle.kernels.rigid_body import rigid_body_kernel
 
 _Z3 = np.zeros((1, 3))
@@ -67,13 +75,53 @@ def fast_hooke_pair_accel(recv, own_pos, own_vel, nb_pos, nb_vel, prm: HookePara
     return hooke_edges_kernel(recv, _f64(own_pos), _f64(own_vel), _f64(nb_pos), _f64(nb_vel), *_hp(prm), int(n_receivers))
 
 
+VERLET_SKIN_M = 0.5  # m, default skin of the pair lists (rebuild once some agent has moved skin/2)
+
+
+class VerletPairs:
+    """Verlet neighbour list (the molecular-dynamics technique): the pairs within ``radius + skin`` at the
+    last rebuild, reused while no agent has moved more than ``skin / 2`` since, which guarantees that
+    every pair now within ``radius`` is in the list (two agents closed in by at most ``skin``). Exact: the
+    caller still tests each listed pair against ``radius``. Rebuilt (spatial hash,
+    :func:`pairs_within_kernel`) on the first call, when N changes, or when the check fails; a 20 Hz
+    swarm at 1.2 m/s moves 6 cm per period, so a 0.5 m skin rebuilds at most every 4 periods."""
+
+    def __init__(self, radius: float, skin: float = VERLET_SKIN_M):
+        if radius <= 0 or skin < 0:
+            raise ValueError("VerletPairs: radius must be > 0 and skin >= 0")
+        self.radius, self.skin = float(radius), float(skin)
+        self._ref: np.ndarray | None = None
+        self._pairs = np.empty((0, 2), dtype=np.int64)
+        self.rebuilds = 0
+
+    def pairs(self, pos: np.ndarray) -> np.ndarray:
+        pos = _f64(pos)
+        if self._ref is None or self._ref.shape != pos.shape or moved_more_than(pos, self._ref, 0.5 * self.skin):
+            self._pairs = pairs_within_kernel(pos, self.radius + self.skin)
+            self._ref = pos.copy()
+            self.rebuilds += 1
+        return self._pairs
+
+
+def fast_hooke_list(pos, vel, prm: HookeParams, pairs: np.ndarray) -> np.ndarray:
+    """Σ_j u_ij (Eq. 5) over a candidate pair list (e.g. :class:`VerletPairs`); same numbers as
+    :func:`fast_hooke_swarm` to rounding."""
+    out, _ = hooke_list_kernel(_f64(pos), _f64(vel), pairs, *_hp(prm))
+    return out
+
+
 class FastHookeFilter(HookeFilter):
-    """:class:`encircle.control.filters.HookeFilter` with the numba kernels (same numbers, same name)."""
+    """:class:`encircle.control.filters.HookeFilter` with the numba kernels (same numbers to rounding,
+    same name). The swarm form keeps a :class:`VerletPairs` list between calls."""
 
     name = "hooke"
 
+    def __init__(self, params: HookeParams, gamma2: float = 1.0, skin: float = VERLET_SKIN_M):
+        super().__init__(params, gamma2)
+        self.pair_list = VerletPairs(params.Rc, skin)
+
     def swarm(self, u_nom, pos, vel):
-        return u_nom + self.gamma2 * fast_hooke_swarm(pos, vel, self.params)
+        return u_nom + self.gamma2 * fast_hooke_list(pos, vel, self.params, self.pair_list.pairs(pos))
 
     def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel):
         return u_nom + self.gamma2 * fast_hooke_pair_accel(recv, own_pos, own_vel, nb_pos, nb_vel, self.params, len(own_pos))

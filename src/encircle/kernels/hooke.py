@@ -310,3 +310,38 @@ def nearest_within_kernel(pos, radius):
         if idx[i] >= 0:
             nn[i] = math.sqrt(best[i])
     return nn, idx
+
+
+@njit(cache=True)
+def hooke_list_kernel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_gap):
+    """Σ_j u_ij over a candidate pair list ``pairs (M, 2)`` (a superset of the pairs within Rc, e.g. a
+    Verlet list): each pair within Rc (the same d² test as :func:`hooke_swarm_kernel`) is applied to both
+    agents, ``u_ji = −u_ij``. Returns (N, 3) and the number of pairs within Rc."""
+    N = pos.shape[0]
+    out = np.zeros((N, 3))
+    u = np.empty(3)
+    n = 0
+    Rc2 = Rc * Rc
+    for k in range(pairs.shape[0]):
+        i, j = pairs[k, 0], pairs[k, 1]
+        if _pair_term(pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2],
+                      vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1], vel[j, 2] - vel[i, 2],
+                      Rc, Rs, alpha, beta, form, min_gap, u, Rc2):
+            n += 1
+            for a in range(3):
+                out[i, a] += u[a]
+                out[j, a] -= u[a]
+    return out, n
+
+
+@njit(cache=True)
+def moved_more_than(pos, ref, dist):
+    """True if any agent is farther than ``dist`` from its reference position (early exit)."""
+    lim2 = dist * dist
+    for i in range(pos.shape[0]):
+        dx = pos[i, 0] - ref[i, 0]
+        dy = pos[i, 1] - ref[i, 1]
+        dz = pos[i, 2] - ref[i, 2]
+        if dx * dx + dy * dy + dz * dz > lim2:
+            return True
+    return False
