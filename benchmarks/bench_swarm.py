@@ -218,7 +218,36 @@ def run_peers(out_dir: Path, budget: float = 3.0, max_n: int | None = None, per_
             w.writeheader()
             w.writerows(rows)
         (out_dir / "peers.md").write_text("\n".join(md) + "\n")
+        plot_peers(rows, ours, out_dir / "peers.png")
     return rows
+
+
+def plot_peers(rows: list[dict], ours: dict, path: Path) -> None:
+    """Log-log: ms per 20 Hz period against N, our numba full period and each peer, same run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    if ours:
+        ns = sorted(ours)
+        ax.plot(ns, [ours[n] for n in ns], "o-", lw=2, label="encircle numba (law + rigid body)")
+    for peer in dict.fromkeys(r["peer"] for r in rows):
+        pts = [(r["N"], r["period_ms"]) for r in rows if r["peer"] == peer and r["period_ms"] is not None]
+        if pts:
+            ax.plot(*zip(*pts), "s--", label=f"{peer} (dynamics only)")
+    ax.axhline(50.0, color="k", lw=0.8, ls=":", label="20 Hz budget (50 ms)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("agents N")
+    ax.set_ylabel("ms per 20 Hz period (median), single thread")
+    ax.set_title("encircle vs peer simulators, same machine, same run")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:

@@ -191,3 +191,39 @@ def test_formation_change_phases_and_rotating_circle():
     # line behind a target heading north (initial heading 0): every slot is south of the target
     assert np.all(log.slot[-1, :, 0] < log.target_pos[-1, 0, 0] - 3.9)
     assert res.min_distance_m > 1.3
+
+
+def test_log_on_disk_gives_the_same_run_and_readable_files(tmp_path):
+    over = {"duration_s": 4.0, "vehicle.model": "point_mass"}
+    mem = simulate(load_scenario("paper-encircle-5v1", {**over, "log.store": "memory"}))
+    disk = simulate(load_scenario("paper-encircle-5v1", {**over, "log.store": "disk", "log.dir": str(tmp_path / "log")}))
+    assert mem.log.store_dir is None and disk.log.store_dir == str(tmp_path / "log")
+    assert isinstance(disk.log.pos, np.memmap)
+    for k in ("t", "pos", "vel", "cmd", "slot", "track_err", "nn_dist", "limited", "phase"):
+        np.testing.assert_array_equal(getattr(mem.log, k), getattr(disk.log, k))
+        np.testing.assert_array_equal(np.load(tmp_path / "log" / f"{k}.npy"), getattr(mem.log, k))
+    assert compute_metrics(mem)["min_distance_m"] == compute_metrics(disk)["min_distance_m"]
+    # auto: on disk once the in-memory log would pass the limit
+    auto = simulate(load_scenario("paper-encircle-5v1", {**over, "log.max_memory_mb": 0.01, "log.dir": str(tmp_path / "a")}))
+    assert auto.log.store_dir == str(tmp_path / "a")
+    assert simulate(load_scenario("paper-encircle-5v1", over)).log.store_dir is None
+
+
+def test_large_swarm_distance_check_matches_the_kd_tree():
+    from encircle.sim import runner
+
+    rng = np.random.default_rng(4)
+    n = runner.LARGE_SWARM + 500
+    pos = rng.uniform(0, 400, (n, 3))
+    pos[:, 2] *= 0.02
+    pos[:40] = pos[40:80] + rng.normal(0, 0.6, (40, 3))  # some close pairs, some contacts
+    pos[-1] = [5000.0, 5000.0, 0.0]  # nobody within the hash radius
+    fast = runner.nearest_and_close_pairs(pos, 1.3, 0.3)
+    old, runner.LARGE_SWARM = runner.LARGE_SWARM, 10**9
+    try:
+        ref = runner.nearest_and_close_pairs(pos, 1.3, 0.3)
+    finally:
+        runner.LARGE_SWARM = old
+    np.testing.assert_allclose(fast[0], ref[0], rtol=0, atol=1e-12)
+    assert fast[2] == ref[2] > 0 and fast[3] == ref[3]
+    assert np.all(fast[0][fast[1] >= 0] > 0)

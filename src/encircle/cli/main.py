@@ -56,6 +56,8 @@ def run_scenario(scenario: str, out_dir: Path, sets: list[str] | None = None, se
     except ScenarioError as exc:
         _fail(str(exc))
     K = int(round(scn.duration_s / scn.control.period_s))
+    if scn.log.store != "memory" and scn.log.dir is None:
+        scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(Path(out_dir) / "log")})})
     with _progress() as prog:
         task = prog.add_task(f"simulating {scn.name}", total=K)
         res = simulate(scn, progress=lambda k, n: prog.update(task, completed=k))

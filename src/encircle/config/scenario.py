@@ -324,6 +324,13 @@ class PerceptionConfig(Strict):
 
 class LogConfig(Strict):
     decimation: int = Field(1, ge=1, description="keep one control period in this many in the time series")
+    store: Literal["auto", "memory", "disk"] = Field(
+        "auto", description="where the time series live during the run: memory (numpy arrays), disk (.npy files "
+        "written as the run goes, memory-mapped; RAM stays O(N)), auto = disk when the in-memory log would exceed "
+        "max_memory_mb")
+    max_memory_mb: float = Field(512.0, gt=0, description="store=auto: in-memory log size above which the log goes to disk")
+    dir: str | None = Field(None, description="store=disk: folder for the .npy files (default: a new temporary folder; "
+                                              "`encircle run` uses OUT/log)")
     animation: bool = Field(True, description="write an animation of the run")
     plots: bool = Field(True, description="write the figures")
 

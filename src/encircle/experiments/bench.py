@@ -8,7 +8,7 @@ each a bidirectional consensus ring with every agent pinned (g_i = 1), tracking 
 group's centroid with its slots at the agents' jittered grid positions (the moved agents start
 out of their slots). One period is exactly the runner's
 chain (``control/law.py``): nominal_command → Hooke filter (Eq. 5, Eq. 35) → finalize (caps, Eq. 36)
-→ rigid body (25 RK4 steps of 2 ms, attitude loop at 250 Hz).
+→ rigid body (12.5 RK4 steps of 4 ms per period on the model clock, attitude loop at 250 Hz).
 
 Timings are medians over repetitions on an evolving state, single-threaded (the kernels have no
 parallel loops; ``NUMBA_NUM_THREADS=1`` is set by the command and the script).
@@ -321,10 +321,10 @@ def write_bench(res: dict, out_dir: Path) -> list[Path]:
         w.writerows(rows)
     (out_dir / "bench.json").write_text(json.dumps(res, indent=2))
     m = res["machine"]
-    md = [f"# encircle bench ({res['form']} Hooke form, one 20 Hz period: law + 25 RK4 steps at 2 ms, attitude loop 250 Hz)", "",
+    md = [f"# encircle bench ({res['form']} Hooke form, one 20 Hz period: law + rigid body, 12.5 RK4 steps of 4 ms, attitude loop 250 Hz)", "",
           f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs, load {m['loadavg_1m']}; python {m['python']}, numpy {m['numpy']}, "
           f"scipy {m['scipy']}, numba {m['numba']}; NUMBA_NUM_THREADS={m['NUMBA_NUM_THREADS']}; {m['date_utc']}", "",
-          "Medians of repeated periods; ×: numpy time / numba time, measured in the same run.", "", markdown_table(res)]
+          "Medians (and means, which include the Verlet-list rebuilds) of repeated periods on an evolving state; ×: numpy time / numba time (medians), measured in the same run.", "", markdown_table(res)]
     (out_dir / "bench.md").write_text("\n".join(md) + "\n")
     plot_bench(res, out_dir / "bench.png")
     return [out_dir / f for f in ("bench.csv", "bench.json", "bench.md", "bench.png")]

@@ -48,6 +48,7 @@ class SimLog:
     nn_dist: np.ndarray  # (K, N) 3-D distance to the nearest other quadrotor
     phase: np.ndarray  # (K,) phase index
     limited: np.ndarray  # (K, N) bit flags: 1 tilt, 2 thrust max, 4 thrust min, 8 accel/speed cap
+    store_dir: str | None = None  # the .npy files when the log lives on disk (log.store)
 
 
 @dataclass
@@ -116,6 +117,88 @@ class SlotBook:
         return rp, rv, ra
 
 
+_LOG_FIELDS = {  # name: (per-record shape given N, M; dtype; fill)
+    "t": (lambda N, M: (), np.float64, 0.0),
+    "pos": (lambda N, M: (N, 3), np.float64, 0.0),
+    "vel": (lambda N, M: (N, 3), np.float64, 0.0),
+    "euler": (lambda N, M: (N, 3), np.float64, 0.0),
+    "cmd": (lambda N, M: (N, 3), np.float64, 0.0),
+    "slot": (lambda N, M: (N, 3), np.float64, np.nan),
+    "target_pos": (lambda N, M: (M, 3), np.float64, 0.0),
+    "target_vel": (lambda N, M: (M, 3), np.float64, 0.0),
+    "track_err": (lambda N, M: (N,), np.float64, np.nan),
+    "nn_dist": (lambda N, M: (N,), np.float64, 0.0),
+    "phase": (lambda N, M: (), np.int32, 0),
+    "limited": (lambda N, M: (N,), np.int8, 0),
+}
+
+
+def log_bytes(K: int, N: int, M: int) -> int:
+    """Size of the in-memory log of K records."""
+    return sum(K * int(np.prod(shape(N, M), dtype=np.int64)) * np.dtype(dt).itemsize for shape, dt, _ in _LOG_FIELDS.values())
+
+
+def make_log(cfg, K: int, N: int, M: int) -> SimLog:
+    """The run's time series: numpy arrays, or ``.npy`` files memory-mapped from ``cfg.dir`` (``log.store``).
+    On disk, each record is written through the map as the run goes; the pages are the kernel's to write
+    back and drop, so the process's own memory stays O(N) whatever the run's length."""
+    store = cfg.store
+    if store == "auto":
+        store = "disk" if log_bytes(K, N, M) > cfg.max_memory_mb * 2**20 else "memory"
+    if store == "memory":
+        return SimLog(**{k: np.full((K, *shape(N, M)), fill, dtype=dt) for k, (shape, dt, fill) in _LOG_FIELDS.items()})
+    import tempfile
+    from pathlib import Path
+
+    d = Path(cfg.dir) if cfg.dir else Path(tempfile.mkdtemp(prefix="encircle-log-"))
+    d.mkdir(parents=True, exist_ok=True)
+    arrays = {}
+    for k, (shape, dt, fill) in _LOG_FIELDS.items():
+        a = np.lib.format.open_memmap(d / f"{k}.npy", mode="w+", dtype=dt, shape=(K, *shape(N, M)))
+        if fill != 0:
+            a[...] = fill
+        arrays[k] = a
+    return SimLog(**arrays, store_dir=str(d))
+
+
+LARGE_SWARM = 2000  # above this many agents the distance check uses the numba spatial hash (if numba is there)
+NEAREST_RADIUS_M = 10.0  # the hash search radius; beyond it an agent's nearest distance is found by the k-d tree
+
+
+def nearest_and_close_pairs(pos: np.ndarray, Rs: float, contact: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Per agent: distance to and index of the nearest other agent; and the numbers of pairs closer than
+    ``Rs`` and ``contact``. k-d tree (scipy) for small swarms; for large ones the numba spatial hash
+    within ``NEAREST_RADIUS_M`` (an O(N) pass instead of a tree build per period), with the k-d tree
+    only for agents that have nobody that close."""
+    N = len(pos)
+    if N > LARGE_SWARM:
+        try:
+            from encircle.kernels import fast_nearest_within, fast_pairs_within
+        except ImportError:  # pragma: no cover - numba not installed
+            fast_nearest_within = None
+        if fast_nearest_within is not None:
+            nn, nb = fast_nearest_within(pos, max(NEAREST_RADIUS_M, Rs, contact))
+            far = ~np.isfinite(nn)
+            if far.any():
+                d, i = cKDTree(pos).query(pos[far], k=2)
+                nn[far], nb[far] = d[:, 1], i[:, 1]
+            n1 = n2 = 0
+            if nn.min() < Rs:
+                n1 = len(fast_pairs_within(pos, Rs))
+                if nn.min() < contact:
+                    n2 = len(fast_pairs_within(pos, contact))
+            return nn, nb, n1, n2
+    tree = cKDTree(pos)
+    dd, ii = tree.query(pos, k=2)
+    nn, nb = dd[:, 1], ii[:, 1]
+    n1 = n2 = 0
+    if nn.min() < Rs:
+        n1 = len(tree.query_pairs(Rs, output_type="ndarray"))
+        if nn.min() < contact:
+            n2 = len(tree.query_pairs(contact, output_type="ndarray"))
+    return nn, nb, n1, n2
+
+
 def simulate(
     scn: Scenario,
     progress: Callable[[int, int], None] | None = None,
@@ -147,12 +230,7 @@ def simulate(
         m.vehicle.reset()
     Rs = scn.avoidance.Rs_m
     contact = scn.metrics.contact_distance_m
-    log = SimLog(
-        t=np.zeros(K_log), pos=np.zeros((K_log, N, 3)), vel=np.zeros((K_log, N, 3)), euler=np.zeros((K_log, N, 3)),
-        cmd=np.zeros((K_log, N, 3)), slot=np.full((K_log, N, 3), np.nan), target_pos=np.zeros((K_log, M, 3)),
-        target_vel=np.zeros((K_log, M, 3)), track_err=np.full((K_log, N), np.nan), nn_dist=np.zeros((K_log, N)),
-        phase=np.zeros(K_log, dtype=np.int32), limited=np.zeros((K_log, N), dtype=np.int8),
-    )
+    log = make_log(scn.log, K_log, N, M)
     ctl_time = np.zeros(K)
     max_att = np.zeros(2)
     min_d, min_pair = np.inf, (-1, -1)
@@ -213,16 +291,12 @@ def simulate(
         ctl_time[k] = time.perf_counter() - c0
         # distances of the current true state (full rate)
         if N > 1:
-            tree = cKDTree(state.pos)
-            dd, ii = tree.query(state.pos, k=2)
-            nn = dd[:, 1]
+            nn, nb, n1, n2 = nearest_and_close_pairs(state.pos, Rs, contact)
             j = int(np.argmin(nn))
             if nn[j] < min_d:
-                min_d, min_pair = float(nn[j]), (j, int(ii[j, 1]))
-            if nn.min() < Rs:
-                n_rs += len(tree.query_pairs(Rs, output_type="ndarray"))
-                if nn.min() < contact:
-                    n_contact += len(tree.query_pairs(contact, output_type="ndarray"))
+                min_d, min_pair = float(nn[j]), (j, int(nb[j]))
+            n_rs += n1
+            n_contact += n2
         else:
             nn = np.full(N, np.inf)
         if k % dec == 0:
@@ -244,6 +318,9 @@ def simulate(
         max_att = np.maximum(max_att, info.max_attitude_step)
         if progress is not None:
             progress(k + 1, K)
+    if log.store_dir is not None:
+        for k in _LOG_FIELDS:
+            getattr(log, k).flush()
     extra = {}
     if perception is not None:
         extra["perception"] = perception
