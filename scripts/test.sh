@@ -18,7 +18,7 @@ if [ ${#need_apt[@]} -gt 0 ]; then
 fi
 # the broker tests start their own mosquitto; make sure the Debian service is not squatting a port
 export PATH="$PATH:/usr/sbin"
-bash scripts/setup_env.sh test,qp,fast
+bash scripts/setup_env.sh test,qp,fast,ray   # ray: the sweep-on-a-local-Ray-cluster test
 set +e
 .venv/bin/python -m pytest -q "$@"
 rc=$?

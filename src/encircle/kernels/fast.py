@@ -215,6 +215,7 @@ def warmup() -> float:
         fast_hooke_pair_accel(np.array([0, 1]), pos, vel, pos[:2], vel[:2], prm, 6)
     fast_pairs_within(pos, 2.2)
     fast_nearest_within(pos, 2.2)
+    FastHookeFilter(HookeParams(), 1.0).swarm(np.zeros((6, 3)), pos, vel)  # Verlet list kernels
     cfg = LawConfig(gamma1=1.0, alt_kp=-2.0, alt_kv=-2.5, accel_feedforward=False, a_max=6.0, period=0.05, mass=1.5,
                     max_tilt=np.deg2rad(35.0), max_thrust=29.4)
     z = np.zeros((6, 3))
