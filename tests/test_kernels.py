@@ -322,6 +322,18 @@ def test_bench_harness_smoke(tmp_path):
     assert lr["records"] == 4 and lr["min_distance_m"] > 0
     pos = np.load(tmp_path / "lr" / "pos.npy", mmap_mode="r")
     assert pos.shape == (4, 7, 3)
+    # the peers' table: ratios against the same run's numba figures at the same N
+    from encircle.experiments.peers import write_peers
+
+    ours = {r["N"]: r["numba_full_ms"] for r in res["rows"]}
+    rows = [{"peer": "p", "N": 5, "period_ms": 10 * ours[5], "agent_steps_per_s": 1.0, "versions": "p==1"},
+            {"peer": "p", "N": 7, "period_ms": 1.0, "agent_steps_per_s": 7e3},
+            {"peer": "q", "N": 60, "period_ms": None, "note": "timed out"}]
+    write_peers(rows, tmp_path / "b")
+    md = (tmp_path / "b" / "peers.md").read_text()
+    assert "×10.0" in md and "timed out" in md and "p==1" in md
+    assert rows[0]["ratio_peer_over_encircle"] == pytest.approx(10.0) and "ratio_peer_over_encircle" not in rows[1]
+    assert (tmp_path / "b" / "peers.png").stat().st_size > 1000 and (tmp_path / "b" / "peers.csv").exists()
 
 
 def test_scenario_backend_field_selects_kernels_with_identical_results():

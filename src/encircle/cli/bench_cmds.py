@@ -37,6 +37,9 @@ def bench_cmd(
     form: str = typer.Option("paper", help="Hooke form: paper | continuous"),
     long_run_n: Optional[int] = typer.Option(None, "--long-run", help="also run a 60 s streamed-log run with this many agents (numba)"),
     long_run_s: float = typer.Option(60.0, "--long-run-duration", help="duration of the --long-run run (s)"),
+    peers: bool = typer.Option(False, "--peers", help="also time crazyflow and rotorpy (own venvs, created on first use "
+                               "from the package index) and write peers.csv/.md/.png with the ratios"),
+    peers_dir: Path = typer.Option(Path("build/peers"), "--peers-dir", help="where the peers' venvs live"),
 ):
     """Time one 20 Hz period (law + dynamics), the law alone and the pair force alone, numpy vs numba, single thread."""
     os.environ["NUMBA_NUM_THREADS"] = "1"
@@ -62,6 +65,12 @@ def bench_cmd(
         lr = B.long_run(long_run_n, long_run_s, out / f"long_run_{long_run_n}")
         (out / f"long_run_{long_run_n}.json").write_text(json.dumps(lr, indent=2))
         typer.echo(json.dumps(lr, indent=2))
+    if peers:
+        from encircle.experiments.peers import run_peers
+
+        run_peers(out, max_n=10_000 if quick else None, peers_dir=peers_dir)
+        if (out / "peers.md").exists():
+            typer.echo((out / "peers.md").read_text())
     typer.echo(f"results in {out} ({', '.join(f.name for f in files)})")
 
 
