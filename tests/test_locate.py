@@ -81,16 +81,29 @@ def test_locate_pipeline_on_rendered_frames(tmp_path):
         eul.append(np.rad2deg(e))
     _telemetry(tmp_path / "tel.csv", times, poses, eul)
     _camera(tmp_path / "cam.yaml")
-    out = tmp_path / "out"
-    r = CliRunner().invoke(app, ["locate", "--frames", str(tmp_path / "frames"), "--telemetry", str(tmp_path / "tel.csv"),
-                                 "--camera", str(tmp_path / "cam.yaml"), "--out", str(out), "--origin", "39.0,117.0,0.0"])
-    assert r.exit_code == 0, r.output
-    rows = list(csv.DictReader((out / "detections.csv").open()))
-    assert len(rows) >= 0.8 * len(times)
+    errs = {}
+    for mode in ("centre", "box-fit"):
+        out = tmp_path / f"out-{mode}"
+        r = CliRunner().invoke(app, ["locate", "--frames", str(tmp_path / "frames"), "--telemetry", str(tmp_path / "tel.csv"),
+                                     "--camera", str(tmp_path / "cam.yaml"), "--out", str(out), "--origin", "39.0,117.0,0.0",
+                                     "--localize", mode])
+        assert r.exit_code == 0, r.output
+        rows = list(csv.DictReader((out / "detections.csv").open()))
+        assert len(rows) >= 0.8 * len(times)
+        errs[mode] = [np.hypot(float(r["n_m"]) - 0.8 * float(r["t_s"]), float(r["e_m"])) for r in rows]
+        if mode == "centre":
+            assert {r["localization"] for r in rows} == {"centre"}
+        else:
+            assert sum(r["localization"] == "box_fit" for r in rows) >= 0.8 * len(rows)
     # the box centre is not the projection of the car's 3-D centre (perspective on a 45° view): a bias of
-    # a few decimetres along the view direction is inherent to box-centre localization (paper Eq. 37-41)
-    err = [np.hypot(float(r["n_m"]) - 0.8 * float(r["t_s"]), float(r["e_m"])) for r in rows]
-    assert max(err) < 1.0 and np.mean(err) < 0.6
+    # a few decimetres along the view direction is inherent to box-centre localization (paper Eq. 37-41);
+    # the box fit takes a good part of it out
+    assert max(errs["centre"]) < 1.0 and np.mean(errs["centre"]) < 0.6
+    print(f"locate on rendered frames: mean error centre {np.mean(errs['centre']):.3f} m, box fit {np.mean(errs['box-fit']):.3f} m")
+    assert np.mean(errs["box-fit"]) < 0.75 * np.mean(errs["centre"])  # measured 0.264 vs 0.446 m
+    bad = CliRunner().invoke(app, ["locate", "--frames", str(tmp_path / "frames"), "--telemetry", str(tmp_path / "tel.csv"),
+                                   "--camera", str(tmp_path / "cam.yaml"), "--out", str(tmp_path / "x"), "--localize", "nope"])
+    assert bad.exit_code != 0 and "--localize" in bad.output and not (tmp_path / "x").exists()
     tracks = list(csv.DictReader((out / "tracks.csv").open()))
     assert tracks and abs(float(tracks[-1]["vn_mps"]) - 0.8) < 0.4
     assert len(list((out / "frames").glob("*.jpg"))) == len(times)

@@ -310,6 +310,8 @@ def locate(
     ground_alt: float = typer.Option(0.0, "--ground-alt", help="ellipsoidal altitude of the ground plane (m)"),
     max_gap: float = typer.Option(0.1, "--max-gap", help="largest telemetry gap a frame may fall into (s)"),
     conf: float = typer.Option(0.25, help="detector confidence threshold"),
+    localize: str = typer.Option("box-fit", "--localize", help="box-fit: fit a class-sized 3-D box to each detected box; "
+                                 "centre: the box centre pixel only"),
 ):
     """Detect, localize (Eqs. 37-41) and track targets in real frames with telemetry: detections.csv, tracks.csv, frames/."""
     from encircle.perception.locate import LocateError, locate as run_locate
@@ -336,7 +338,8 @@ def locate(
         with _progress() as prog:
             task = prog.add_task("locating", total=None)
             res = run_locate(out_dir, telemetry, camera, det, frames=frames, video=video, fps=fps, t0=t0, origin=org,
-                             ground_alt_m=ground_alt, max_gap_s=max_gap, progress=lambda i, n: prog.update(task, completed=i, total=n))
+                             ground_alt_m=ground_alt, max_gap_s=max_gap, progress=lambda i, n: prog.update(task, completed=i, total=n),
+                             localize=localize.replace("-", "_"))
     except LocateError as exc:
         _fail(str(exc))
     out.print(f"{res['frames']} frames, {res['detections']} detections, {res['tracks']} track(s) → {out_dir} (detections.csv, tracks.csv, frames/)")

@@ -114,3 +114,24 @@ def fit_box(
     rms = float(np.sqrt(2.0 * best.cost / 4.0))
     heading = float(np.mod(best.x[2], np.pi))
     return BoxFit(np.array([best.x[0], best.x[1], ground_z]), heading, rms, bool(best.success and rms <= max_rms_px))
+
+
+def refine_by_box_fit(dets, pts: np.ndarray, pos_ned, euler, intr: CameraIntrinsics, mount: CameraMount,
+                      ground_z: float = 0.0, border_px: float = 2.0) -> np.ndarray:
+    """For image detections ``dets`` (with ``box_xyxy``, ``class_id``) and their centre-pixel localizations
+    ``pts (n, 3)``: replace the horizontal position by the box fit where it is trustworthy — the box is
+    clear of the image border by ``border_px`` (a clipped edge says nothing), the fit explains the box, and
+    it moves the point by less than half the class's nominal length. Modifies ``pts`` in place; returns a
+    boolean mask of the refined rows."""
+    done = np.zeros(len(dets), dtype=bool)
+    W, H = intr.width, intr.height
+    for q, d in enumerate(dets):
+        x1, y1, x2, y2 = d.box_xyxy
+        if not np.all(np.isfinite(pts[q])) or x1 <= border_px or y1 <= border_px or x2 >= W - border_px or y2 >= H - border_px:
+            continue
+        f = fit_box(d.box_xyxy, d.class_id, pos_ned, euler, intr, mount, pts[q, :2], ground_z=ground_z)
+        L = NOMINAL_SIZE_LWH.get(int(d.class_id), NOMINAL_SIZE_LWH[0])[0]
+        if f.ok and np.hypot(*(f.position_ned[:2] - pts[q, :2])) < 0.5 * L:
+            pts[q, :2] = f.position_ned[:2]
+            done[q] = True
+    return done

@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from encircle.geodesy import GeodeticOrigin, geodetic_to_ned, ned_to_geodetic
 from encircle.perception.camera import CameraIntrinsics, CameraMount
+from encircle.perception.boxfit import refine_by_box_fit
 from encircle.perception.localize import localize_pixels_nan
 from encircle.perception.target_filter import Measurement, TargetFilterConfig, TargetTracker
 
@@ -224,10 +225,17 @@ def locate(
     filter_config: TargetFilterConfig | None = None,
     draw: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    localize: str = "box_fit",
 ) -> dict:
-    """Run the pipeline; writes ``detections.csv``, ``tracks.csv`` and annotated frames atomically."""
+    """Run the pipeline; writes ``detections.csv``, ``tracks.csv`` and annotated frames atomically.
+
+    ``localize``: ``box_fit`` (default) refines each box-centre localization by fitting a class-sized 3-D
+    box to the detected box (:mod:`encircle.perception.boxfit`; boxes touching the image border keep the
+    centre); ``centre`` uses the box centre pixel through Eqs. 37–41 only."""
     if (frames is None) == (video is None):
         raise LocateError("give exactly one of --frames DIR or --video FILE")
+    if localize not in ("box_fit", "centre"):
+        raise LocateError(f"--localize {localize!r}: box-fit or centre")
     cam = load_camera(camera)
     tel = load_telemetry(telemetry)
     intr, mount = cam.intrinsics(), cam.mount()
@@ -276,15 +284,19 @@ def locate(
                     px, np.broadcast_to(ned[i], px.shape[:1] + (3,)), np.broadcast_to(euler[i], px.shape[:1] + (3,)), intr, mount,
                     target_height_m=cam.target_height_m, iota_ht=cam.iota_ht, ground_z_ned=ground_z,
                 )
+                fitted = np.zeros(len(dets), dtype=bool)
+                if localize == "box_fit":
+                    fitted = refine_by_box_fit(dets, pts, ned[i], euler[i], intr, mount, ground_z)
                 geo = ned_to_geodetic(np.where(np.isfinite(pts), pts, 0.0), org)
-                for d, p, g, rc in zip(dets, pts, geo, reason):
+                for d, p, g, rc, fit in zip(dets, pts, geo, reason, fitted):
                     ok = bool(np.all(np.isfinite(p)))
                     if ok:
                         tracker.add(Measurement(float(times[i]), p[:2].copy(), np.eye(2) * 0.25, source_id=0, target_id=None))
                     det_rows.append([names[i], f"{times[i]:.3f}", d.class_name, f"{d.confidence:.3f}", *(f"{b:.1f}" for b in d.box_xyxy),
                                      f"{d.center_uv[0]:.1f}", f"{d.center_uv[1]:.1f}",
                                      *(f"{x:.3f}" for x in (p if ok else [np.nan] * 3)),
-                                     *((f"{g[0]:.8f}", f"{g[1]:.8f}") if ok else ("nan", "nan")), "" if ok else int(rc)])
+                                     *((f"{g[0]:.8f}", f"{g[1]:.8f}") if ok else ("nan", "nan")),
+                                     ("box_fit" if fit else "centre") if ok else "", "" if ok else int(rc)])
                 n_det += len(dets)
             tracker.step(float(times[i]))
             for tid, e in tracker.estimates(float(times[i])).items():
@@ -305,7 +317,7 @@ def locate(
         with (tmp / "detections.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["frame", "t_s", "class", "confidence", "x0_px", "y0_px", "x1_px", "y1_px", "u_px", "v_px",
-                        "n_m", "e_m", "d_m", "lat_deg", "lon_deg", "failure_reason"])
+                        "n_m", "e_m", "d_m", "lat_deg", "lon_deg", "localization", "failure_reason"])
             w.writerows(det_rows)
         with (tmp / "tracks.csv").open("w", newline="") as f:
             w = csv.writer(f)

@@ -224,23 +224,13 @@ class PerceptionLoop:
                 self._saved_frames += 1
 
     def _refine_by_box_fit(self, labelled, pts, believed, r):
-        """Replace the box-centre localization of image detections by the box fit where it is trustworthy:
-        the box is clear of the image border (a clipped edge says nothing), the fit explains the box, and
-        it moves the point by less than half the vehicle's nominal length."""
-        from encircle.perception.boxfit import NOMINAL_SIZE_LWH, fit_box
+        """Box-fit localization of image detections (:func:`encircle.perception.boxfit.refine_by_box_fit`)."""
+        from encircle.perception.boxfit import refine_by_box_fit
 
-        W, H = self.intr.width, self.intr.height
         ground_z = float(believed.pos_ned[r, 2] + believed.height_agl_m[r])
-        for q, (d, _) in enumerate(labelled):
-            x1, y1, x2, y2 = d.box_xyxy
-            if not np.all(np.isfinite(pts[q])) or x1 <= 2 or y1 <= 2 or x2 >= W - 2 or y2 >= H - 2:
-                continue
-            f = fit_box(d.box_xyxy, d.class_id, believed.pos_ned[r], believed.euler[r], self.intr, self.mount, pts[q, :2],
-                        ground_z=ground_z)
-            L = NOMINAL_SIZE_LWH.get(int(d.class_id), NOMINAL_SIZE_LWH[0])[0]
-            if f.ok and np.hypot(*(f.position_ned[:2] - pts[q, :2])) < 0.5 * L:
-                pts[q, :2] = f.position_ned[:2]
-                self.log.box_fits += 1
+        done = refine_by_box_fit([d for d, _ in labelled], pts, believed.pos_ned[r], believed.euler[r], self.intr, self.mount,
+                                 ground_z)
+        self.log.box_fits += int(done.sum())
 
     def _want_frame(self, t: float) -> bool:
         # spread the saved frames over the run
