@@ -75,7 +75,7 @@ def _free_port():
 
 
 @pytest.mark.ray
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)
 def test_sweep_on_ray_cluster_gives_the_pool_numbers(tmp_path):
     """``ray start --head`` on 127.0.0.1 (a cluster of its own, stopped by its pid), then ``--ray ADDRESS``."""
     pytest.importorskip("ray")
@@ -118,6 +118,17 @@ def test_sweep_on_ray_cluster_gives_the_pool_numbers(tmp_path):
                        plots=False)
         pool = sweep("paper-encircle-5v1", params, 2, tmp_path / "pool", workers=2, overrides=SHORT, plots=False)
         assert _det(pool["rows"]) == _det(on_ray["rows"])
+        # encircle compare on the same cluster: the same paired trials as its process pool
+        from encircle.experiments.compare import compare
+
+        c_ray = compare("paper-encircle-5v1", ["proposed", "apf"], 2, tmp_path / "c-ray", overrides=SHORT,
+                        ray_address=f"127.0.0.1:{port}")
+        c_pool = compare("paper-encircle-5v1", ["proposed", "apf"], 2, tmp_path / "c-pool", workers=2, overrides=SHORT)
+
+        def det_c(rows):
+            return [(r["method"], r["trial"], *[r[k] for k in DETERMINISTIC if k in r]) for r in rows]
+
+        assert det_c(c_ray["rows"]) == det_c(c_pool["rows"]) and len(c_ray["rows"]) == 4
     finally:
         try:
             os.killpg(head.pid, signal.SIGTERM)  # the head and the processes it started (its own session)

@@ -265,6 +265,8 @@ def compare(
     out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/compare-NAME)"),
     workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
     set_: list[str] = typer.Option([], "--set", help="override a scenario field for every trial"),
+    ray: Optional[str] = typer.Option(None, "--ray", help="run the trials on this Ray cluster (host:port, or 'local'); needs "
+                                      "the ray extra"),
 ):
     """Paired Monte Carlo comparison of methods: comparison.csv/.md, stats.json (Wilcoxon), fig9.png."""
     from encircle.control.methods import METHODS
@@ -278,8 +280,11 @@ def compare(
     try:
         with _progress() as prog:
             task = prog.add_task(f"{len(ms)} methods × {trials} trials", total=len(ms) * trials)
-            res = run_compare(scenario, ms, trials, out_dir, workers, parse_sets(set_), progress=lambda n, k: prog.update(task, completed=n))
+            res = run_compare(scenario, ms, trials, out_dir, workers, parse_sets(set_), progress=lambda n, k: prog.update(task, completed=n),
+                              ray_address=ray)
     except ScenarioError as exc:
+        _fail(str(exc))
+    except RuntimeError as exc:  # ray missing or unreachable
         _fail(str(exc))
     out.print((out_dir / "comparison.md").read_text())
     out.print(f"results in {out_dir} (comparison.csv, comparison.md, stats.json, trials.csv, fig9.png)")

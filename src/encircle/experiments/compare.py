@@ -86,7 +86,10 @@ def compare(
     overrides: dict | None = None,
     progress: Callable[[int, int], None] | None = None,
     executor=None,
+    ray_address: str | None = None,
 ) -> dict:
+    """Paired trials of every method (trial k has the same seed for all methods) in a local process pool
+    (or ``executor``), or on the Ray cluster at ``ray_address``; tables, statistics and Fig. 9."""
     path = resolve_scenario_path(scenario)
     base = yaml.safe_load(path.read_text())
     if overrides:
@@ -97,20 +100,27 @@ def compare(
     jobs = [(base, m, k, k == 0) for m in methods for k in range(trials)]
     rows, logs = [], {}
     workers = workers or min(len(jobs), os.cpu_count() or 1)
-    own = executor is None
-    ex = executor or ProcessPoolExecutor(max_workers=workers)
-    try:
-        futs = [ex.submit(_run, j) for j in jobs]
-        for n, f in enumerate(as_completed(futs), 1):
-            row, log = f.result()
-            rows.append(row)
-            if log is not None:
-                logs[row["method"]] = log
-            if progress:
-                progress(n, len(jobs))
-    finally:
-        if own:
-            ex.shutdown()
+    if ray_address is not None and executor is None:
+        from encircle.experiments.sweep import run_jobs
+
+        results = run_jobs(jobs, workers, ray_address, progress, fn=_run)
+    else:
+        results = []
+        own = executor is None
+        ex = executor or ProcessPoolExecutor(max_workers=workers)
+        try:
+            futs = [ex.submit(_run, j) for j in jobs]
+            for n, f in enumerate(as_completed(futs), 1):
+                results.append(f.result())
+                if progress:
+                    progress(n, len(jobs))
+        finally:
+            if own:
+                ex.shutdown()
+    for row, log in results:
+        rows.append(row)
+        if log is not None:
+            logs[row["method"]] = log
     rows.sort(key=lambda r: (methods.index(r["method"]), r["trial"]))
     return write_comparison(rows, logs, methods, trials, Path(out_dir), base.get("name", path.stem))
 

@@ -114,7 +114,11 @@ def sweep(
     return write_sweep(rows, logs, points, trials, Path(out_dir), base.get("name", path.stem), plots)
 
 
-def run_jobs(jobs, workers, ray_address, progress):
+def run_jobs(jobs, workers, ray_address, progress, fn=None):
+    """Run ``fn(job)`` for every job (default: one sweep point-trial) in a local process pool, serially with
+    one worker, or as Ray tasks on the cluster at ``ray_address`` ('local' starts one in-process); results
+    in completion order. The same seeds give the same numbers on every path."""
+    fn = fn or _run_point
     out = []
     if ray_address is not None:
         try:
@@ -126,7 +130,7 @@ def run_jobs(jobs, workers, ray_address, progress):
             ray.init(address=None if ray_address in ("local", "") else ray_address, ignore_reinit_error=True,
                      log_to_driver=False, include_dashboard=False)
         try:
-            remote = ray.remote(_run_point)
+            remote = ray.remote(fn)
             pending = [remote.remote(j) for j in jobs]
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
@@ -140,12 +144,12 @@ def run_jobs(jobs, workers, ray_address, progress):
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     if workers <= 1:
         for j in jobs:
-            out.append(_run_point(j))
+            out.append(fn(j))
             if progress:
                 progress(len(out), len(jobs))
         return out
     with ProcessPoolExecutor(max_workers=workers) as ex:
-        futs = [ex.submit(_run_point, j) for j in jobs]
+        futs = [ex.submit(fn, j) for j in jobs]
         for f in as_completed(futs):
             out.append(f.result())
             if progress:
