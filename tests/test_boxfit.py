@@ -27,7 +27,7 @@ def test_fit_recovers_an_exact_box():
     for _ in range(20):
         pos, eul, gp = _view(rng)
         size, heading = (4.4, 1.8, 1.5), rng.uniform(0, np.pi)
-        box = projected_box(gp, heading, size, pos, eul, INTR, MOUNT)
+        box = projected_box(gp, heading, size, pos, eul, INTR, MOUNT, class_id=0)
         if not np.all(np.isfinite(box)) or box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478:
             continue
         f = fit_box(box, 0, pos, eul, INTR, MOUNT, gp + rng.normal(0, 0.7, 2), size_lwh=size)
@@ -59,5 +59,5 @@ def test_fit_beats_the_box_centre_on_rendered_frames():
         e_centre.append(np.hypot(*(p0[0, :2] - gp)))
         e_fit.append(np.hypot(*(f.position_ned[:2] - gp)))
     assert len(e_fit) >= 20
-    # measured: mean 0.64 m from the box centre, 0.25 m from the fit
-    assert np.mean(e_fit) < 0.6 * np.mean(e_centre)
+    # measured: mean 0.64 m from the box centre, 0.07 m from the fit (the class shapes of vehicle_corners)
+    assert np.mean(e_fit) < 0.25 * np.mean(e_centre)

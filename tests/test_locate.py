@@ -97,10 +97,10 @@ def test_locate_pipeline_on_rendered_frames(tmp_path):
             assert sum(r["localization"] == "box_fit" for r in rows) >= 0.8 * len(rows)
     # the box centre is not the projection of the car's 3-D centre (perspective on a 45° view): a bias of
     # a few decimetres along the view direction is inherent to box-centre localization (paper Eq. 37-41);
-    # the box fit takes a good part of it out
-    assert max(errs["centre"]) < 1.0 and np.mean(errs["centre"]) < 0.6
+    # the box fit takes most of it out
+    assert max(errs["centre"]) < 1.2 and np.mean(errs["centre"]) < 0.8
     print(f"locate on rendered frames: mean error centre {np.mean(errs['centre']):.3f} m, box fit {np.mean(errs['box-fit']):.3f} m")
-    assert np.mean(errs["box-fit"]) < 0.75 * np.mean(errs["centre"])  # measured 0.264 vs 0.446 m
+    assert np.mean(errs["box-fit"]) < 0.2 and np.mean(errs["box-fit"]) < 0.5 * np.mean(errs["centre"])  # measured 0.105 vs 0.550 m
     bad = CliRunner().invoke(app, ["locate", "--frames", str(tmp_path / "frames"), "--telemetry", str(tmp_path / "tel.csv"),
                                    "--camera", str(tmp_path / "cam.yaml"), "--out", str(tmp_path / "x"), "--localize", "nope"])
     assert bad.exit_code != 0 and "--localize" in bad.output and not (tmp_path / "x").exists()

@@ -121,12 +121,13 @@ def test_yolo_path_detects_and_localizes(yolo_run):
 
 @pytest.mark.slow
 def test_yolo_path_group_encircles(yolo_run):
-    """Box-fit localization (the default for image detections) takes the box-centre bias out far enough
-    for G2 to be encircled on YOLOv5s detections (measured: filtered mean 0.44 m with the box fit, 0.59 m
-    and no encirclement with the box centre)."""
+    """Box-fit localization (the default for image detections) takes the box-centre bias out: on YOLOv5s
+    detections from 16 m G2 is encircled and tracked (measured: filtered mean 0.14 m, mean tracking error
+    0.14 m; with the box centre 0.61 m and no encirclement)."""
     res, mt = yolo_run
     g2 = next(g for g in mt["groups"] if g["group"] == "G2")
     assert res.extra["perception"].log.box_fits >= 10
-    assert g2["localization"]["filtered_mean_m"] < 0.5
+    assert g2["localization"]["filtered_mean_m"] < 0.25
     assert g2["encirclement_time_s"] is not None
+    assert g2["mean_tracking_error_m"] <= 0.2960  # the paper's best (Table 3)
     assert mt["collisions"] == 0

@@ -6,13 +6,14 @@ the side facing the camera, so the box centre is not the projection of the 3-D c
 ray through the box centre meets the plane ``z = −ι_ht H`` about 0.8 m from the vehicle (towards or
 away from the camera, depending on the heading), a bias no filter removes.
 
-Model: the vehicle is a box of its class's nominal size ``(L, W, H)`` (:data:`NOMINAL_SIZE_LWH`, the
-means of the synthetic camera's ranges; pass real sizes for real vehicles) standing on the ground plane,
-centred at ``(n, e)`` with heading ``ψ``. Its 8 corners are projected with the camera model
+Model: the vehicle has its class's nominal size ``(L, W, H)`` (:data:`NOMINAL_SIZE_LWH`, the means of
+the synthetic camera's ranges; pass real sizes for real vehicles) and shape (:func:`vehicle_corners`:
+car = body + cabin, truck = cab + cargo box, bus = box), stands on the ground plane, centred at
+``(n, e)`` with heading ``ψ``. Its corners are projected with the camera model
 (:func:`encircle.perception.camera.project_points`), and the axis-aligned rectangle around them,
 clipped to the image like a detector's box, is compared with the detected box. ``(n, e, ψ)`` minimize
 the squared differences of the four box edges (``scipy.optimize.least_squares``, started from the
-centre-pixel localization and four headings; the box is symmetric under ``ψ + π``). The result is the
+centre-pixel localization and eight headings, four for the front-back symmetric bus). The result is the
 horizontal position of the vehicle's centre; its height is the plane's.
 
 Edges on the image border carry no information (the detector clips there, so does the model); a box
@@ -42,7 +43,7 @@ _UNIT_CORNERS = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.
 @dataclass(frozen=True)
 class BoxFit:
     position_ned: np.ndarray  # (3,) the vehicle centre's ground position, z = the ground's
-    heading: float  # rad, modulo π
+    heading: float  # rad (modulo π for a bus)
     rms_px: float  # RMS of the four edge residuals at the solution
     ok: bool  # the solver converged and the fit explains the box (rms_px below the caller's bound)
 
@@ -59,10 +60,38 @@ def box_corners(ne: np.ndarray, heading: float, size_lwh, ground_z: float = 0.0)
     return out
 
 
+def _part(ne, heading, along, length, width, z_bottom_up, height):
+    """Corners of a box part: centre ``along`` m ahead of ``ne`` on the heading, bottom ``z_bottom_up`` above
+    the ground plane (returned relative to ground z = 0; the caller shifts)."""
+    f = np.array([np.cos(heading), np.sin(heading)])
+    c = box_corners(np.asarray(ne, float) + along * f, heading, (length, width, height))
+    c[:, 2] -= z_bottom_up
+    return c
+
+
+def vehicle_corners(ne, heading: float, size_lwh, class_id: int | None = None, ground_z: float = 0.0) -> np.ndarray:
+    """Corner points (NED) of a vehicle of the class's shape, the one the synthetic camera draws and a
+    fair sketch of real ones: car = body (L × W × 0.55 H) + cabin (0.5 L × 0.9 W, the upper 0.45 H,
+    0.06 L behind the middle); truck = cab at the front (min(2.2, 0.3 L) long, 0.8 H high) + cargo box
+    (full H); bus and unknown classes = one box. ``heading`` points at the front."""
+    L, W, H = (float(x) for x in size_lwh)
+    if class_id == 0:
+        pts = np.vstack([_part(ne, heading, 0.0, L, W, 0.0, 0.55 * H), _part(ne, heading, -0.06 * L, 0.5 * L, 0.9 * W, 0.55 * H, 0.45 * H)])
+    elif class_id == 1:
+        cl = min(2.2, 0.3 * L)
+        gl = L - cl - 0.2
+        pts = np.vstack([_part(ne, heading, L / 2 - cl / 2, cl, W, 0.0, 0.8 * H), _part(ne, heading, -(L / 2 - gl / 2), gl, W, 0.0, H)])
+    else:
+        pts = box_corners(np.asarray(ne, float), heading, (L, W, H))
+    pts[:, 2] += ground_z
+    return pts
+
+
 def projected_box(ne, heading, size_lwh, pos_ned, euler, intr: CameraIntrinsics, mount: CameraMount,
-                  ground_z: float = 0.0) -> np.ndarray:
-    """The clipped image rectangle ``(x1, y1, x2, y2)`` of the box (NaN if a corner is behind the camera)."""
-    px, depth = project_points(box_corners(np.asarray(ne, float), float(heading), size_lwh, ground_z), pos_ned, euler, intr, mount)
+                  ground_z: float = 0.0, class_id: int | None = None) -> np.ndarray:
+    """The clipped image rectangle ``(x1, y1, x2, y2)`` of the vehicle (:func:`vehicle_corners`; a plain
+    box for ``class_id=None``), NaN if a corner is behind the camera."""
+    px, depth = project_points(vehicle_corners(ne, float(heading), size_lwh, class_id, ground_z), pos_ned, euler, intr, mount)
     if not np.all(depth > 0):
         return np.full(4, np.nan)
     x1, y1 = px.min(axis=0)
@@ -95,13 +124,17 @@ def fit_box(
     euler = np.asarray(euler, float)
     big = 10.0 * (intr.width + intr.height)
 
+    cid = int(class_id)
+
     def resid(x):
-        r = projected_box(x[:2], x[2], size, pos_ned, euler, intr, mount, ground_z) - det
+        r = projected_box(x[:2], x[2], size, pos_ned, euler, intr, mount, ground_z, cid) - det
         return np.where(np.isfinite(r), r, big)
 
     best = None
     x0 = np.asarray(init_ne, float)[:2]
-    for h0 in (0.0, np.pi / 4, np.pi / 2, 3 * np.pi / 4):
+    # cars and trucks are not symmetric front to back: headings all round (a bus is, half of these suffice)
+    starts = np.arange(8) * np.pi / 4 if cid in (0, 1) else np.arange(4) * np.pi / 4
+    for h0 in starts:
         try:
             sol = least_squares(resid, np.array([x0[0], x0[1], h0]), x_scale=np.array([1.0, 1.0, 0.5]),
                                 diff_step=1e-4, max_nfev=200)
@@ -112,7 +145,7 @@ def fit_box(
     if best is None:
         return BoxFit(np.array([x0[0], x0[1], ground_z]), 0.0, np.inf, False)
     rms = float(np.sqrt(2.0 * best.cost / 4.0))
-    heading = float(np.mod(best.x[2], np.pi))
+    heading = float(np.mod(best.x[2], 2 * np.pi if cid in (0, 1) else np.pi))
     return BoxFit(np.array([best.x[0], best.x[1], ground_z]), heading, rms, bool(best.success and rms <= max_rms_px))
 
 
