@@ -53,7 +53,7 @@ DEFAULT_MODEL_DIR = Path(__file__).resolve().parents[3] / "models" / "yolov5s-sy
 
 
 def default_model_path(int8: bool = True) -> Path:
-    """The shipped model: the int8 (Conv-only static quantization) file by default, else the fp32 one."""
+    """The shipped model: the int8 (static quantization, decode kept fp32) file by default, else the fp32 one."""
     return DEFAULT_MODEL_DIR / ("yolov5s-synthetic-int8.onnx" if int8 else "yolov5s-synthetic.onnx")
 
 
