@@ -43,6 +43,9 @@ CASES = [
     (("phases", 0, "t_start_s"), 3.0, "phases[0].t_start_s", "must start at 0"),
     (("duration_s",), -1, "duration_s", "greater than 0"),
     (("targets",), KeyError, "targets", "Field required"),
+    (("vehicle", "physics_dt_s"), 0.003, "vehicle.physics_dt_s", "does not divide the attitude period"),
+    (("vehicle", "physics_dt_s"), 0.002, None, None),  # valid: 2 ms divides 4 ms
+    (("log",), {"store": "tape"}, "log.store", "'auto', 'memory' or 'disk'"),
 ]
 
 
