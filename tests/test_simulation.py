@@ -227,3 +227,14 @@ def test_large_swarm_distance_check_matches_the_kd_tree():
     np.testing.assert_allclose(fast[0], ref[0], rtol=0, atol=1e-12)
     assert fast[2] == ref[2] > 0 and fast[3] == ref[3]
     assert np.all(fast[0][fast[1] >= 0] > 0)
+
+
+def test_cli_run_with_disk_log_puts_it_in_the_output(tmp_path):
+    out = tmp_path / "run"
+    r = CliRunner().invoke(app, ["run", "paper-encircle-5v1", "--out", str(out), "--set", "duration_s=3", "--set", "vehicle.model=point_mass",
+                                 "--set", "log.store=disk", "--set", "log.animation=false", "--set", "log.plots=false"])
+    assert r.exit_code == 0, r.output
+    pos = np.load(out / "log" / "pos.npy")
+    assert pos.shape == (60, 5, 3) and np.isfinite(pos).all()
+    assert "log/*.npy" in r.output
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]  # the staging folder is gone

@@ -56,17 +56,30 @@ def run_scenario(scenario: str, out_dir: Path, sets: list[str] | None = None, se
     except ScenarioError as exc:
         _fail(str(exc))
     K = int(round(scn.duration_s / scn.control.period_s))
+    staging = None
     if scn.log.store != "memory" and scn.log.dir is None:
-        scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(Path(out_dir) / "log")})})
-    with _progress() as prog:
-        task = prog.add_task(f"simulating {scn.name}", total=K)
-        res = simulate(scn, progress=lambda k, n: prog.update(task, completed=k))
-        metrics = compute_metrics(res)
-        do_anim = scn.log.animation if animation is None else animation
-        do_plots = scn.log.plots if plots is None else plots
-        anim_task = prog.add_task("writing outputs", total=None)
-        write_run(res, metrics, out_dir, plots=do_plots, animation=do_anim,
-                  progress=lambda k, n: prog.update(anim_task, completed=k, total=n))
+        # a disk log is written next to the output while the run goes and moved to OUT/log at the end, so a
+        # run that fails leaves no half-written output folder
+        import os
+        import shutil
+
+        staging = Path(out_dir).parent / f".{Path(out_dir).name}.log-{os.getpid()}"
+        scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(staging)})})
+    try:
+        with _progress() as prog:
+            task = prog.add_task(f"simulating {scn.name}", total=K)
+            res = simulate(scn, progress=lambda k, n: prog.update(task, completed=k))
+            metrics = compute_metrics(res)
+            do_anim = scn.log.animation if animation is None else animation
+            do_plots = scn.log.plots if plots is None else plots
+            anim_task = prog.add_task("writing outputs", total=None)
+            write_run(res, metrics, out_dir, plots=do_plots, animation=do_anim,
+                      progress=lambda k, n: prog.update(anim_task, completed=k, total=n))
+        if staging is not None and staging.exists():
+            shutil.move(str(staging), str(Path(out_dir) / "log"))
+    finally:
+        if staging is not None and staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
     if not quiet:
         print_metrics(metrics, out_dir)
     return metrics
@@ -102,7 +115,14 @@ def print_metrics(m: dict, out_dir: Path | None = None) -> None:
         f"{att}: roll {m['max_attitude_step_deg']['roll']:.2f}°, pitch {m['max_attitude_step_deg']['pitch']:.2f}°"
     )
     if out_dir is not None:
-        out.print(f"results in [bold]{out_dir}[/] (metrics.json, timeseries.csv, *.png, animation.gif)")
+        names = ["metrics.json", "timeseries.csv"]
+        if any(Path(out_dir).glob("*.png")):
+            names.append("*.png")
+        if (Path(out_dir) / "animation.gif").exists():
+            names.append("animation.gif")
+        if (Path(out_dir) / "log").is_dir():
+            names.append("log/*.npy")
+        out.print(f"results in [bold]{out_dir}[/] ({', '.join(names)})")
 
 
 @app.command()

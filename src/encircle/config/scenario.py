@@ -330,7 +330,7 @@ class LogConfig(Strict):
         "max_memory_mb")
     max_memory_mb: float = Field(512.0, gt=0, description="store=auto: in-memory log size above which the log goes to disk")
     dir: str | None = Field(None, description="store=disk: folder for the .npy files (default: a new temporary folder; "
-                                              "`encircle run` uses OUT/log)")
+                                              "`encircle run` moves them to OUT/log when the run is written)")
     animation: bool = Field(True, description="write an animation of the run")
     plots: bool = Field(True, description="write the figures")
 
