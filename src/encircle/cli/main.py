@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Optional
@@ -60,9 +62,6 @@ def run_scenario(scenario: str, out_dir: Path, sets: list[str] | None = None, se
     if scn.log.store != "memory" and scn.log.dir is None:
         # a disk log is written next to the output while the run goes and moved to OUT/log at the end, so a
         # run that fails leaves no half-written output folder
-        import os
-        import shutil
-
         staging = Path(out_dir).parent / f".{Path(out_dir).name}.log-{os.getpid()}"
         scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(staging)})})
     try:

@@ -27,18 +27,6 @@ from numba import njit
 
 
 @njit(cache=True, inline="always")
-def _shift(s, c, d):
-    """(sin(a + d), cos(a + d)) from s = sin a, c = cos a."""
-    if abs(d) > 0.05:
-        sd, cd = math.sin(d), math.cos(d)
-    else:
-        d2 = d * d  # Horner, constant coefficients (no divisions in the hot loop)
-        sd = d * (1.0 + d2 * (-1.6666666666666666e-01 + d2 * (8.333333333333333e-03 + d2 * -1.984126984126984e-04)))
-        cd = 1.0 + d2 * (-0.5 + d2 * (4.1666666666666664e-02 + d2 * (-1.3888888888888889e-03 + d2 * 2.48015873015873e-05)))
-    return s * cd + c * sd, c * cd - s * sd
-
-
-@njit(cache=True, inline="always")
 def _axpy(x, h, k):
     """x + h·k for the 13-state tuple (tuples keep the state in registers)."""
     return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3], x[4] + h * k[4], x[5] + h * k[5], x[6] + h * k[6], x[7] + h * k[7], x[8] + h * k[8], x[9] + h * k[9], x[10] + h * k[10], x[11] + h * k[11], x[12] + h * k[12])
@@ -103,6 +91,31 @@ def _taylor_shift(s, c, d):
 
 
 @njit(cache=True, inline="always")
+def _shift(s, c, d):
+    """(sin(a + d), cos(a + d)) from s = sin a, c = cos a: the series for |d| <= 0.05, libm above."""
+    if abs(d) > 0.05:
+        sd, cd = math.sin(d), math.cos(d)
+        return s * cd + c * sd, c * cd - s * sd
+    return _taylor_shift(s, c, d)
+
+
+@njit(cache=True, inline="always")
+def _shift3(sf, cf, st, ct, sp, cp, d0, d1, d2, exact):
+    """The three Euler angles' (sin, cos) shifted by (d0, d1, d2): :func:`_shift` when ``exact``, else the
+    branch-free :func:`_taylor_shift`. Also returns how many increments exceed the series' bound."""
+    nbig = (abs(d0) > 0.05) + (abs(d1) > 0.05) + (abs(d2) > 0.05)
+    if exact:
+        sf, cf = _shift(sf, cf, d0)
+        st, ct = _shift(st, ct, d1)
+        sp, cp = _shift(sp, cp, d2)
+    else:
+        sf, cf = _taylor_shift(sf, cf, d0)
+        st, ct = _taylor_shift(st, ct, d1)
+        sp, cp = _taylor_shift(sp, cp, d2)
+    return sf, cf, st, ct, sp, cp, nbig
+
+
+@njit(cache=True, inline="always")
 def _lane_step(S, j, exact, h2, h6, dt, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, itau):
     """One RK4 step of lane ``j`` of a block in the flat scratch ``S``: reads rows 0–18 (state, base
     sin/cos) and the actuator rows 38–41, writes the new state and sin/cos to rows 19–37.
@@ -113,58 +126,22 @@ def _lane_step(S, j, exact, h2, h6, dt, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, ita
     sf0, cf0, st0, ct0, sp0, cp0 = S[13 * B + j], S[14 * B + j], S[15 * B + j], S[16 * B + j], S[17 * B + j], S[18 * B + j]
     tx, ty, tz, Fc = S[38 * B + j], S[39 * B + j], S[40 * B + j], S[41 * B + j]
     k1 = _deriv(x, sf0, cf0, st0, ct0, sp0, cp0, Fc, tx, ty, tz, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, itau)
-    d0, d1, d2 = h2 * k1[6], h2 * k1[7], h2 * k1[8]
-    nbig = (abs(d0) > 0.05) + (abs(d1) > 0.05) + (abs(d2) > 0.05)
-    if exact:
-        sf, cf = _shift(sf0, cf0, d0)
-        st, ct = _shift(st0, ct0, d1)
-        sp, cp = _shift(sp0, cp0, d2)
-    else:
-        sf, cf = _taylor_shift(sf0, cf0, d0)
-        st, ct = _taylor_shift(st0, ct0, d1)
-        sp, cp = _taylor_shift(sp0, cp0, d2)
+    sf, cf, st, ct, sp, cp, nbig = _shift3(sf0, cf0, st0, ct0, sp0, cp0, h2 * k1[6], h2 * k1[7], h2 * k1[8], exact)
     k2 = _deriv(_axpy(x, h2, k1), sf, cf, st, ct, sp, cp, Fc, tx, ty, tz, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, itau)
-    d0, d1, d2 = h2 * k2[6], h2 * k2[7], h2 * k2[8]
-    nbig += (abs(d0) > 0.05) + (abs(d1) > 0.05) + (abs(d2) > 0.05)
-    if exact:
-        sf, cf = _shift(sf0, cf0, d0)
-        st, ct = _shift(st0, ct0, d1)
-        sp, cp = _shift(sp0, cp0, d2)
-    else:
-        sf, cf = _taylor_shift(sf0, cf0, d0)
-        st, ct = _taylor_shift(st0, ct0, d1)
-        sp, cp = _taylor_shift(sp0, cp0, d2)
+    sf, cf, st, ct, sp, cp, n2 = _shift3(sf0, cf0, st0, ct0, sp0, cp0, h2 * k2[6], h2 * k2[7], h2 * k2[8], exact)
     k3 = _deriv(_axpy(x, h2, k2), sf, cf, st, ct, sp, cp, Fc, tx, ty, tz, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, itau)
-    d0, d1, d2 = dt * k3[6], dt * k3[7], dt * k3[8]
-    nbig += (abs(d0) > 0.05) + (abs(d1) > 0.05) + (abs(d2) > 0.05)
-    if exact:
-        sf, cf = _shift(sf0, cf0, d0)
-        st, ct = _shift(st0, ct0, d1)
-        sp, cp = _shift(sp0, cp0, d2)
-    else:
-        sf, cf = _taylor_shift(sf0, cf0, d0)
-        st, ct = _taylor_shift(st0, ct0, d1)
-        sp, cp = _taylor_shift(sp0, cp0, d2)
+    sf, cf, st, ct, sp, cp, n3 = _shift3(sf0, cf0, st0, ct0, sp0, cp0, dt * k3[6], dt * k3[7], dt * k3[8], exact)
     k4 = _deriv(_axpy(x, dt, k3), sf, cf, st, ct, sp, cp, Fc, tx, ty, tz, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, itau)
     xn = _rk4(x, h6, k1, k2, k3, k4)
     # the new step's base sin/cos: the old ones shifted by the step's angle increments
-    d0, d1, d2 = xn[6] - x[6], xn[7] - x[7], xn[8] - x[8]
-    nbig += (abs(d0) > 0.05) + (abs(d1) > 0.05) + (abs(d2) > 0.05)
-    if exact:
-        sf, cf = _shift(sf0, cf0, d0)
-        st, ct = _shift(st0, ct0, d1)
-        sp, cp = _shift(sp0, cp0, d2)
-    else:
-        sf, cf = _taylor_shift(sf0, cf0, d0)
-        st, ct = _taylor_shift(st0, ct0, d1)
-        sp, cp = _taylor_shift(sp0, cp0, d2)
+    sf, cf, st, ct, sp, cp, n4 = _shift3(sf0, cf0, st0, ct0, sp0, cp0, xn[6] - x[6], xn[7] - x[7], xn[8] - x[8], exact)
     S[19 * B + j], S[20 * B + j], S[21 * B + j], S[22 * B + j] = xn[0], xn[1], xn[2], xn[3]
     S[23 * B + j], S[24 * B + j], S[25 * B + j], S[26 * B + j] = xn[4], xn[5], xn[6], xn[7]
     S[27 * B + j], S[28 * B + j], S[29 * B + j], S[30 * B + j] = xn[8], xn[9], xn[10], xn[11]
     S[31 * B + j] = xn[12]
     S[32 * B + j], S[33 * B + j], S[34 * B + j] = sf, cf, st
     S[35 * B + j], S[36 * B + j], S[37 * B + j] = ct, sp, cp
-    return 0 if exact else nbig
+    return 0 if exact else nbig + n2 + n3 + n4
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})  # no ZeroDivisionError branch: it would block vectorization

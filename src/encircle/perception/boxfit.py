@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from encircle.perception.camera import CameraIntrinsics, CameraMount, project_points
+from encircle.perception.camera import CameraIntrinsics, CameraMount, camera_pose_world, project_points_from_pose
 
 # class id -> nominal (length, width, height) m: means of encircle.perception.render.random_vehicle's
 # ranges (car: 70 % saloon 3.7–4.9 × 1.65–1.9 × 1.35–1.6, 30 % SUV 4.5–5.3 × 1.8–2.0 × 1.7–2.0)
@@ -88,10 +88,12 @@ def vehicle_corners(ne, heading: float, size_lwh, class_id: int | None = None, g
 
 
 def projected_box(ne, heading, size_lwh, pos_ned, euler, intr: CameraIntrinsics, mount: CameraMount,
-                  ground_z: float = 0.0, class_id: int | None = None) -> np.ndarray:
+                  ground_z: float = 0.0, class_id: int | None = None, pose=None) -> np.ndarray:
     """The clipped image rectangle ``(x1, y1, x2, y2)`` of the vehicle (:func:`vehicle_corners`; a plain
-    box for ``class_id=None``), NaN if a corner is behind the camera."""
-    px, depth = project_points(vehicle_corners(ne, float(heading), size_lwh, class_id, ground_z), pos_ned, euler, intr, mount)
+    box for ``class_id=None``), NaN if a corner is behind the camera. ``pose``: ``camera_pose_world(pos_ned,
+    euler, mount)`` if the caller has it already."""
+    centre, R_wc = camera_pose_world(pos_ned, euler, mount) if pose is None else pose
+    px, depth = project_points_from_pose(vehicle_corners(ne, float(heading), size_lwh, class_id, ground_z), centre, R_wc, intr)
     if not np.all(depth > 0):
         return np.full(4, np.nan)
     x1, y1 = px.min(axis=0)
@@ -125,9 +127,10 @@ def fit_box(
     big = 10.0 * (intr.width + intr.height)
 
     cid = int(class_id)
+    pose = camera_pose_world(pos_ned, euler, mount)  # fixed over the fit
 
     def resid(x):
-        r = projected_box(x[:2], x[2], size, pos_ned, euler, intr, mount, ground_z, cid) - det
+        r = projected_box(x[:2], x[2], size, pos_ned, euler, intr, mount, ground_z, cid, pose) - det
         return np.where(np.isfinite(r), r, big)
 
     best = None

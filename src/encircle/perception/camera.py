@@ -165,8 +165,15 @@ def project_points(
     Returns ``pixels (M, 2)`` and ``depth (M,)`` along the optical axis. Points with ``depth <= 0`` are
     behind the camera; their pixels are NaN (no meaningful projection).
     """
-    pts = np.atleast_2d(np.asarray(points_ned, dtype=float))
     centre, R_wc = camera_pose_world(pos_ned, euler, mount)
+    return project_points_from_pose(points_ned, centre, R_wc, intr)
+
+
+def project_points_from_pose(points_ned: np.ndarray, centre: np.ndarray, R_wc: np.ndarray,
+                             intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_points` for a camera pose already computed (``camera_pose_world``): the camera
+    centre (NED) and ``R_wc`` (camera → world); for callers that project many times from one pose."""
+    pts = np.atleast_2d(np.asarray(points_ned, dtype=float))
     pc = (pts - centre) @ R_wc  # rows: R_wcᵀ (p − c)
     depth = pc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):

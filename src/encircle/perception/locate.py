@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import csv
 import re
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -35,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from encircle.geodesy import GeodeticOrigin, geodetic_to_ned, ned_to_geodetic
 from encircle.perception.camera import CameraIntrinsics, CameraMount
 from encircle.perception.boxfit import refine_by_box_fit
+from encircle.staging import staged_dir
 from encircle.perception.localize import localize_pixels_nan
 from encircle.perception.target_filter import Measurement, TargetFilterConfig, TargetTracker
 
@@ -262,12 +261,9 @@ def locate(
     ned = geodetic_to_ned(lla, org)
     ground_z = float(geodetic_to_ned(np.array([org.lat0_deg, org.lon0_deg, ground_alt_m]), org)[2])
     tracker = TargetTracker(filter_config or TargetFilterConfig(loss_timeout_s=2.0))
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     det_rows, trk_rows = [], []
     n_det = 0
-    try:
+    with staged_dir(out_dir) as tmp:
         (tmp / "frames").mkdir()
         for i, img in enumerate(images):
             if i >= len(times):
@@ -323,10 +319,4 @@ def locate(
             w = csv.writer(f)
             w.writerow(["frame", "t_s", "track", "n_m", "e_m", "vn_mps", "ve_mps", "lat_deg", "lon_deg", "confirmed"])
             w.writerows(trk_rows)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return {"frames": len(times), "detections": n_det, "tracks": len({r[2] for r in trk_rows}), "origin": [org.lat0_deg, org.lon0_deg, org.alt0_m]}

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from encircle.sim.runner import SimResult
+from encircle.staging import staged_dir
 
 
 def write_timeseries(res: SimResult, folder: Path) -> list[Path]:
@@ -115,9 +114,7 @@ def write_perception_csv(res: SimResult, folder: Path) -> list[Path]:
 def write_run(res: SimResult, metrics: dict, out_dir: Path, plots: bool = True, animation: bool = True, progress=None) -> list[Path]:
     """Write everything for one run into ``out_dir`` atomically; returns the written paths."""
     out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with staged_dir(out_dir) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
         (tmp / "scenario.json").write_text(res.mission.scenario.model_dump_json(indent=2))
         write_timeseries(res, tmp)
@@ -135,10 +132,4 @@ def write_run(res: SimResult, metrics: dict, out_dir: Path, plots: bool = True, 
             from encircle.viz.animate import write_animation
 
             write_animation(res, tmp / "animation.gif", progress=progress)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return sorted(out_dir.iterdir())
