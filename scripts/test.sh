@@ -18,6 +18,7 @@ fi
 need_apt=()
 command -v mosquitto >/dev/null 2>&1 || [ -x /usr/sbin/mosquitto ] || need_apt+=(mosquitto)
 command -v chromium >/dev/null 2>&1 || [ -x /usr/bin/chromium ] || need_apt+=(chromium)   # browser tests (Playwright drives it)
+command -v socat >/dev/null 2>&1 || need_apt+=(socat)   # the serial-link test: a pty pair between an agent and its ArduCopter SITL
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     export DEBIAN_FRONTEND=noninteractive
