@@ -22,6 +22,7 @@ Layering of the packages, bottom to top; a package imports only packages of lowe
     sim                        mission, simulator, logs, run folders (with viz's figures)
     experiments                metrics, sweeps, method comparisons, benchmarks
     web                        the ground-station page, live or over a recording
+    flight                     the agent's vehicle link: simulated vehicle, MAVLink (ArduPilot, PX4), SITL
     swarm                      agents, ground station (serves the web page), launcher, replay
     cli                        the command line
 
@@ -58,6 +59,7 @@ LAYERS: tuple[frozenset[str], ...] = tuple(
         "sim",
         "experiments",
         "web",
+        "flight",
         "swarm",
         "cli",
     )

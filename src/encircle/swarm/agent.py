@@ -1,8 +1,11 @@
 """One quadrotor of the swarm as its own program.
 
-An ``Agent`` has its own vehicle model (software in the loop, N = 1) and, every control period (20 Hz):
+An ``Agent`` drives one vehicle through :class:`encircle.flight.link.VehicleLink`: by default its own
+simulated vehicle (:class:`~encircle.flight.simulated.SimulatedVehicle`: the scenario's model, N = 1, and
+``sim.sensors.OwnStateSensor``), or a flight controller over MAVLink (:mod:`encircle.flight.mavlink`).
+Every control period (20 Hz) it
 
-1. measures its own state (``sim.sensors.OwnStateSensor``, N = 1) and publishes it (STATE, seq = period k);
+1. takes its own state from the vehicle (:meth:`VehicleLink.own_state`) and publishes it (STATE, seq = period k);
 2. takes in what the transport delivered (validated by ``comms.validate.MessageValidator``): neighbour
    states into its ``NeighbourTable`` (converted to NED with pymap3d about the ground station's origin),
    ground-station heartbeats, commands (acknowledged), target estimates;
@@ -11,7 +14,11 @@ An ``Agent`` has its own vehicle model (software in the loop, N = 1) and, every 
    the received neighbour states (stale ones removed, the weights renormalized) and its avoidance every
    fresh neighbour it receives; slots come from ``sim.slots.SlotBook`` on the scenario, so every agent
    computes the same assignment (at t = 0 from the scenario's start positions);
-4. advances its vehicle model by one period.
+4. hands the command to the vehicle (:meth:`VehicleLink.send`; the simulated one advances one period).
+   A vehicle that flies modes by itself (a flight controller) lands, returns and holds in its own modes
+   (LAND, RTL, BRAKE/LOITER) and the agent sends no set-points then; a pilot's mode change or an
+   autopilot failsafe it reports stops the agent commanding (mode EMERGENCY, reason ``pilot_override`` /
+   ``autopilot_failsafe``), never fought.
 
 Timing. *Free-running*: period k starts at wall time ``t0 + kT``; the state is stamped with that time; the
 agent waits ``gather_s`` (20 ms) for the neighbours' period-k states, then evaluates the law for
@@ -82,10 +89,11 @@ from encircle.control.law import (
     command_step,
 )
 from encircle.dynamics.base import SwarmState
+from encircle.flight.link import VehicleLink
+from encircle.flight.simulated import SimulatedVehicle
 from encircle.geodesy import DEFAULT_ORIGIN, GeodeticOrigin
 from encircle.sim.law_setup import BASELINE_FORMATION_METHODS, build_control_law
-from encircle.sim.mission import Mission, build_mission, formation_offsets, make_vehicle
-from encircle.sim.sensors import OwnStateSensor
+from encircle.sim.mission import Mission, build_mission, formation_offsets
 from encircle.sim.slots import SlotBook
 
 #: Reserved sender id of the ground station's heartbeat (a STATUS on status/65534).
@@ -192,7 +200,15 @@ class AgentLog:
 
 
 class Agent:
-    def __init__(self, scn: Scenario, index: int, transport, options: AgentOptions | None = None, mission: Mission | None = None):
+    def __init__(
+        self,
+        scn: Scenario,
+        index: int,
+        transport,
+        options: AgentOptions | None = None,
+        mission: Mission | None = None,
+        vehicle: VehicleLink | None = None,
+    ):
         self.scn = scn
         self.opt = options or AgentOptions()
         self.m = mission or build_mission(scn)
@@ -213,10 +229,10 @@ class Agent:
         self.K = int(round(scn.duration_s / self.T))
         self.law = build_control_law(scn, m)
         self._own_id = np.array([i], dtype=np.intp)
-        self.vehicle = make_vehicle(scn)
-        self.vehicle.reset()
-        self.state = SwarmState.at_rest(m.start_pos[i : i + 1], m.yaw[i : i + 1])
-        self.sensor = OwnStateSensor(scn.noise, 1, np.random.default_rng(scn.seed + self.opt.seed_offset * (i + 1)), self.T)
+        if vehicle is None:
+            rng = np.random.default_rng(scn.seed + self.opt.seed_offset * (i + 1))
+            vehicle = SimulatedVehicle(scn, m.start_pos[i], float(m.yaw[i]), rng)
+        self.link: VehicleLink = vehicle
         self.book = SlotBook(m)
         self.origin = self.opt.origin
         self._o = (self.origin.lat0_deg, self.origin.lon0_deg, self.origin.alt0_m)
@@ -273,6 +289,7 @@ class Agent:
         self.overruns = 0
         self.resends = 0
         self.alive = True
+        self.commanding = True  # False after a pilot override / autopilot failsafe: never fight it
         self.k = 0
 
     # ------------------------------------------------------------------------------------------ wiring
@@ -327,8 +344,54 @@ class Agent:
     def set_mode(self, mode: Mode, reason: str) -> None:
         if mode != self.mode or reason != self.reason:
             self._event("mode", mode=mode.name, reason=reason, previous=self.mode.name)
-            self.mode, self.reason = mode, reason
+            previous, self.mode, self.reason = self.mode, mode, reason
+            self._tell_vehicle(previous)
             self.publish_status(force=True)
+
+    @property
+    def state(self) -> SwarmState:
+        """The vehicle's best-known state (the simulated model's truth; the autopilot's estimate), N = 1."""
+        f = self.link.true_state()
+        return SwarmState(f.pos[None], f.vel[None], f.euler[None], np.zeros((1, 3)))
+
+    def _autopilot_flies(self) -> bool:
+        """This period the vehicle flies its own mode (land/return/hold) or it was taken over: no set-point."""
+        if not self.commanding:
+            return True
+        if not self.link.flies_modes:
+            return False
+        return self.mode in (Mode.LANDING, Mode.RETURNING, Mode.LANDED) or (
+            self.mode == Mode.HOVER and self.reason == "comms_silent"
+        )
+
+    def _tell_vehicle(self, previous: Mode) -> None:
+        """Mode changes the vehicle must know of: landing, return, hold and back to the law."""
+        if not self.commanding:
+            return
+        if self.mode == Mode.LANDING:
+            self.link.land()
+        elif self.mode == Mode.RETURNING:
+            self.link.return_home()
+        elif self.mode == Mode.HOVER and self.reason == "comms_silent":
+            self.link.hold()
+        elif previous in (Mode.HOVER, Mode.RETURNING) and self.link.flies_modes and self.mode in (Mode.TRACKING, Mode.HOVER):
+            self.link.hand_over()
+
+    def vehicle_events(self) -> None:
+        """What the vehicle did by itself: touchdown → LANDED; a pilot's mode change or the autopilot's failsafe
+        → stop commanding (EMERGENCY), reported; link loss/return and the autopilot's texts are logged."""
+        for ev in self.link.events():
+            if ev.kind == "touchdown":
+                if self.mode != Mode.LANDED:
+                    self.set_mode(Mode.LANDED, "touchdown")
+            elif ev.kind in ("override", "failsafe"):
+                if self.commanding:
+                    self._event(ev.kind, **ev.detail)
+                    reason = "pilot_override" if ev.kind == "override" else "autopilot_failsafe"
+                    self.set_mode(Mode.EMERGENCY, reason)
+                    self.commanding = False
+            else:
+                self._event(f"vehicle_{ev.kind}", **ev.detail)
 
     # ------------------------------------------------------------------------------------------ inbox
 
@@ -384,6 +447,8 @@ class Agent:
 
     def apply_command(self, c: CommandMessage) -> AckStatus:
         m, i = self.m, self.i
+        if not self.commanding:  # taken over by a pilot or the autopilot: nothing the agent would fly
+            return AckStatus.REJECTED
         p = self.state.pos[0]
         if c.kind == CommandKind.LAND:
             if self.mode not in (Mode.LANDING, Mode.LANDED):
@@ -462,10 +527,10 @@ class Agent:
         self.k = k
         T = self.T
         t = k * T
-        p, v, _ = self.sensor.measure(self.state.pos, self.state.vel, self.state.euler)
-        self._meas = (p[0].copy(), v[0].copy())
         ts = self.clock() if self.opt.lockstep else self._start_time() + t
-        msg = StateMessage.from_ned(self.i, k, ts, p[0], v[0], self._o, self.mode)
+        fix = self.link.own_state(ts)
+        self._meas = (fix.pos, fix.vel)
+        msg = StateMessage.from_ned(self.i, k, ts, fix.pos, fix.vel, self._o, self.mode)
         self._state_payload = encode(msg)
         self.tr.publish(state_topic(self.opt.swarm, self.i), self._state_payload)
         self.publish_targets(t, ts)
@@ -476,7 +541,7 @@ class Agent:
         self.tr.publish(state_topic(self.opt.swarm, self.i), self._state_payload)
 
     def _failsafes(self, now: float) -> None:
-        if self.mode in (Mode.LANDING, Mode.LANDED):
+        if self.mode in (Mode.LANDING, Mode.LANDED) or not self.commanding:
             return
         p = self.state.pos[0]
         gs_silent = now - self.last_gs
@@ -504,13 +569,14 @@ class Agent:
         on the neighbour states in ``view``, the log row, then the vehicle advances one period."""
         t = k * self.T
         now = self.clock()
+        self.vehicle_events()
         if not self.opt.lockstep:
             self._failsafes(now)
         c0 = time.perf_counter()
         tstates = self._target_states(t)
         formation = self._formation(t, tstates, view)
         mode, cmd = self.mode, None
-        if mode != Mode.LANDED:
+        if mode != Mode.LANDED and not self._autopilot_flies():
             x, v_cap = self._law_inputs(mode, tstates, formation, view)
             av = np.nonzero(view.fresh)[0]
             nbrs = Neighbours(np.zeros(len(av), np.intp), view.pos[av], view.vel[av], view.ids[av], self._own_id)
@@ -518,8 +584,12 @@ class Agent:
             if len(av):
                 self.log.max_age[k] = float(view.age[av].max())
         self._log_period(k, t, now, mode, cmd, int(view.fresh.sum()), time.perf_counter() - c0)
-        if cmd is not None:  # landed: on the ground, at rest
-            self._advance(cmd)
+        if cmd is not None:  # landed: on the ground, at rest; an autopilot mode: no set-point
+            self.link.send(cmd, now)
+            step = getattr(self.link, "max_attitude_step", None)
+            if step is not None:
+                self.log.max_attitude_step = np.maximum(self.log.max_attitude_step, step)
+            self.vehicle_events()
 
     def _formation(self, t: float, tstates, view: NeighbourView) -> FormationRef:
         """The formation offsets of every agent; slots are (re)assigned at a phase start from the start
@@ -571,21 +641,11 @@ class Agent:
         return LawInputs(own, f, target, gains, edges, HoldRef(tracking, hold, z_ref), m.yaw[o]), v_cap
 
     def _log_period(self, k: int, t: float, now: float, mode: Mode, cmd: Command | None, n_fresh: int, ctl: float) -> None:
-        L, s = self.log, self.state
-        L.t[k], L.pos[k], L.vel[k], L.euler[k] = t, s.pos[0], s.vel[0], s.euler[0]
+        L, s = self.log, self.link.true_state()
+        L.t[k], L.pos[k], L.vel[k], L.euler[k] = t, s.pos, s.vel, s.euler
         L.cmd[k] = 0.0 if cmd is None else cmd.setpoint.accel[0]
         L.limited[k] = 0 if cmd is None else int(cmd.limited[0])
         L.mode[k], L.n_fresh[k], L.ctl_time[k], L.wall[k] = int(mode), n_fresh, ctl, now
-
-    def _advance(self, cmd: Command) -> None:
-        """The vehicle flies the set-point for one period; a landing agent touches down at z = 0."""
-        self.state, info = self.vehicle.step(self.state, cmd.setpoint, self.T)
-        self.log.max_attitude_step = np.maximum(self.log.max_attitude_step, info.max_attitude_step)
-        if self.mode == Mode.LANDING and self.state.pos[0, 2] > -0.05:
-            pos = self.state.pos.copy()
-            pos[0, 2] = 0.0
-            self.state = SwarmState(pos, np.zeros((1, 3)), self.state.euler, np.zeros((1, 3)))
-            self.set_mode(Mode.LANDED, "touchdown")
 
     def _all_positions(self, view: NeighbourView, p: np.ndarray) -> np.ndarray:
         pos = self.m.start_pos.copy()
