@@ -30,7 +30,17 @@ __all__ = [
     "print_metrics",
     "print_summary_json",
     "escape",
+    "warn_feasibility",
 ]
+
+
+def warn_feasibility(scn, source: str) -> None:
+    """One ``warning:`` line on stderr per phase whose speed the avoidance cannot stop within Rc − Rs
+    (docs/design.md §3.2, Feasibility); ``--strict`` or ``avoidance.strict`` make it an error instead."""
+    for f in scn.infeasible_phases():
+        line = Text("warning:", style="bold yellow")
+        line.append(" " + one_line(f"{source}: {f.message()}"))
+        console.print(line, soft_wrap=True, highlight=False)
 
 
 def fail(msg: str, code: int = 2) -> NoReturn:

@@ -20,7 +20,7 @@ from rich.table import Table
 
 from encircle.cli import bench_cmds, swarm_cmds
 from encircle.cli.budget import BudgetError, plan_run
-from encircle.cli.common import console, escape, out, output_dir, parse_sets, print_metrics
+from encircle.cli.common import console, escape, out, output_dir, parse_sets, print_metrics, warn_feasibility
 from encircle.cli.common import fail as _fail
 from encircle.cli.common import progress as _progress
 from encircle.config.methods import METHODS
@@ -51,12 +51,16 @@ def run_scenario(
     plots: bool | None = None,
     animation: bool | None = None,
     quiet: bool = False,
+    strict: bool = False,
 ) -> dict:
     """Validate, check the memory and disk the run needs, simulate, and write ``out_dir`` whole or not at all.
-    Input errors exit with code 2 and one line (file, field, reason) before anything is written."""
+    Input errors exit with code 2 and one line (file, field, reason) before anything is written; a phase
+    the avoidance cannot keep safe is a warning (an error with ``strict``)."""
     overrides = parse_sets(sets or [])
     if seed is not None:
         overrides["seed"] = seed
+    if strict:
+        overrides["avoidance.strict"] = True
     try:
         scn = load_scenario(scenario, overrides)
     except ScenarioError as exc:
@@ -79,6 +83,8 @@ def run_scenario(
             YoloOnnxDetector(scn.perception.yolo.model or default_model_path())
         except ModelLoadError as exc:
             _fail(f"{scenario}: perception.yolo.model: {exc}")
+    if not quiet:  # after every input error: an error stays the only line
+        warn_feasibility(scn, scenario)
     from encircle.sim.output import write_run
     from encircle.sim.runner import simulate
     from encircle.staging import staged_dir
@@ -138,11 +144,16 @@ def run(
     seed: int | None = typer.Option(None, help="override the scenario's seed"),
     no_animation: bool = typer.Option(False, "--no-animation", help="skip the GIF"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the PNG figures"),
+    strict: bool = typer.Option(
+        False, "--strict", help="a phase whose speed the avoidance cannot stop within Rc − Rs is an error (exit 2), not a warning"
+    ),
 ):
     """Simulate a scenario and write metrics.json, time series, figures and an animation."""
     name = Path(scenario).stem
     out_dir = out_dir or Path("results") / name
-    run_scenario(scenario, out_dir, set_, seed, plots=False if no_plots else None, animation=False if no_animation else None)
+    run_scenario(
+        scenario, out_dir, set_, seed, plots=False if no_plots else None, animation=False if no_animation else None, strict=strict
+    )
 
 
 @app.command()
@@ -158,13 +169,20 @@ def demo(out_dir: Path = typer.Option(Path("results/demo"), "--out", "-o", help=
 
 
 @app.command()
-def validate(scenario: list[str] = typer.Argument(..., help="scenario files or names")):
-    """Validate scenario files (exit 2 with file, field and reason on the first invalid one)."""
+def validate(
+    scenario: list[str] = typer.Argument(..., help="scenario files or names"),
+    strict: bool = typer.Option(
+        False, "--strict", help="a phase whose speed the avoidance cannot stop within Rc − Rs is an error (exit 2), not a warning"
+    ),
+):
+    """Validate scenario files (exit 2 with file, field and reason on the first invalid one); warn about
+    phases faster than the avoidance can stop (docs/design.md §3.2)."""
     for s in scenario:
         try:
-            scn = load_scenario(s)
+            scn = load_scenario(s, {"avoidance.strict": True} if strict else None)
         except ScenarioError as exc:
             _fail(str(exc))
+        warn_feasibility(scn, s)
         out.print(
             f"[green]ok[/] {escape(one_line(s))}: {escape(scn.name)}, {len(scn.agents)} agents, {len(scn.groups)} groups, "
             f"{scn.duration_s} s",

@@ -115,7 +115,13 @@ class AvoidanceConfig(Strict):
 
     method: Literal["hooke", "none"] = Field("hooke", description="hooke (the paper's) or none")
     form: Literal["paper", "continuous"] = Field("paper", description="paper: Eq. 5; continuous: spring zero at Rc")
-    Rc_m: float = bounded(2.2, gt=0, le=MAX_LENGTH_M, unit="m", description="avoidance range")
+    Rc_m: Annotated[float, Field(gt=0, le=MAX_LENGTH_M)] | Literal["auto"] = Field(
+        2.2,
+        description=(
+            f"avoidance range (0 < x ≤ {MAX_LENGTH_M:g} m), or auto: per phase, the smallest range in which a head-on pair "
+            "at the phase's speed can stop before Rs (docs/design.md §3.2, Feasibility)"
+        ),
+    )
     Rs_m: float = bounded(1.3, gt=0, le=MAX_LENGTH_M, unit="m", description="safety distance")
     alpha: float = bounded(10.0, ge=0, le=1e6, unit="m³/s²", description="spring coefficient α")
     beta: float = bounded(2.0, ge=0, le=1e3, unit="1/s", description="damping coefficient β")
@@ -123,10 +129,21 @@ class AvoidanceConfig(Strict):
     backend: Literal["numpy", "numba"] = Field(
         "numpy", description="numpy (reference) or numba kernels for Eq. 5 and the control law"
     )
+    safety: Literal["none", "priority", "braking-barrier"] = Field(
+        "none",
+        description=(
+            "none: the paper's law (the sum is clipped to max_accel_mps2); priority: avoidance gets the acceleration "
+            "budget first and the speed cap never cancels it; braking-barrier: priority plus a minimal-intervention "
+            "filter keeping every pair able to brake before Rs (docs/design.md §3.2)"
+        ),
+    )
+    strict: bool = Field(
+        False, description="a phase whose speed the avoidance cannot stop within Rc − Rs is an error, not a warning"
+    )
 
     @model_validator(mode="after")
     def _rs_lt_rc(self):
-        if self.Rs_m >= self.Rc_m:
+        if self.Rc_m != "auto" and self.Rs_m >= self.Rc_m:
             raise ValueError(f"Rs_m ({self.Rs_m}) must be smaller than Rc_m ({self.Rc_m})")
         return self
 
@@ -472,7 +489,70 @@ class Scenario(Strict):
         self._check_start_positions()
         self._check_phases()
         self._check_periods()
+        if self.avoidance.strict:
+            bad = self.infeasible_phases()
+            if bad:
+                raise ValueError(f"avoidance.strict: {bad[0].message()}")
         return self
+
+    # ------------------------------------------------------------------ feasibility (docs/design.md §3.2)
+    def braking_and_lag(self) -> tuple[float, float]:
+        """The braking acceleration (m/s²) and the response lag (s) of the feasibility formula."""
+        import math
+
+        from encircle.control.safety.feasibility import braking_accel, response_lag
+
+        v = self.vehicle
+        brake = braking_accel(v.max_accel_mps2, math.radians(v.max_tilt_deg), v.thrust_to_weight)
+        lag = response_lag(
+            self.control.period_s,
+            rigid_body=v.model == "rigid_body",
+            attitude_omega=v.attitude_omega_rad_s,
+            attitude_zeta=v.attitude_zeta,
+            motor_tau=v.motor_tau_s,
+        )
+        return brake, lag
+
+    def phase_speed(self, k: int) -> tuple[float, bool]:
+        """Phase ``k``'s speed: its cap, or the vehicle's physical limit where the cap is lifted; and whether it is a cap."""
+        cap = self.phases[k].speed_cap_mps
+        return (cap, True) if cap is not None else (self.vehicle.max_speed_mps, False)
+
+    def auto_Rc_m(self, speed_mps: float) -> float:
+        """The range ``Rc_m: auto`` gives at a speed: ``Rs + s(2 v)`` of (F1), at least 5 cm beyond Rs."""
+        from encircle.control.safety.feasibility import stopping_distance
+
+        brake, lag = self.braking_and_lag()
+        return self.avoidance.Rs_m + max(stopping_distance(2.0 * speed_mps, brake, lag), 0.05)
+
+    def avoidance_Rc_m(self, k: int = 0) -> float:
+        """The avoidance range in phase ``k`` (``Rc_m`` or its ``auto`` value)."""
+        if self.avoidance.Rc_m == "auto":
+            return self.auto_Rc_m(self.phase_speed(k)[0])
+        return float(self.avoidance.Rc_m)
+
+    @property
+    def max_Rc_m(self) -> float:
+        """The largest avoidance range over the phases (what a display or a neighbour search needs)."""
+        return max(self.avoidance_Rc_m(k) for k in range(len(self.phases)))
+
+    def feasibility(self) -> list:
+        """(F1)/(F2) for every phase: a list of :class:`~encircle.control.safety.feasibility.PhaseFeasibility`."""
+        from encircle.control.safety.feasibility import phase_feasibility
+
+        brake, lag = self.braking_and_lag()
+        out = []
+        for k, ph in enumerate(self.phases):
+            v, capped = self.phase_speed(k)
+            out.append(phase_feasibility(k, ph.t_start_s, v, capped, self.avoidance_Rc_m(k), self.avoidance.Rs_m, brake, lag))
+        return out
+
+    def infeasible_phases(self) -> list:
+        """The phases the avoidance cannot keep outside Rs by (F2), unless the braking barrier guards them
+        (its range follows the speed, so it is feasible by construction); none with a single agent."""
+        if len(self.agents) < 2 or self.avoidance.safety == "braking-barrier":
+            return []
+        return [f for f in self.feasibility() if not f.ok]
 
     def _check_unique_ids(self) -> None:
         """No two agents, targets or groups with one id."""

@@ -103,7 +103,7 @@ def write_pair_minima(res: SimResult, path: Path, radius: float | None = None) -
     from scipy.spatial import cKDTree
 
     log, m = res.log, res.mission
-    radius = radius or 2 * m.scenario.avoidance.Rc_m
+    radius = radius or 2 * m.scenario.max_Rc_m
     best: dict[tuple[int, int], tuple[float, float]] = {}
     for k in range(len(log.t)):
         P = log.pos[k]

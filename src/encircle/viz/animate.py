@@ -37,7 +37,7 @@ def write_animation(res: SimResult, path: Path, fps: int = 8, max_frames: int = 
     slots = ax.scatter(log.slot[0, :, 1], log.slot[0, :, 0], c=colors, marker="x", s=20, zorder=2)
     tg = ax.scatter(log.target_pos[0, :, 1], log.target_pos[0, :, 0], c="k", marker="*", s=80, zorder=2)
     trails = [ax.plot([], [], color=colors[i], lw=0.8, alpha=0.7)[0] for i in range(m.n)]
-    Rs, Rc = m.scenario.avoidance.Rs_m, m.scenario.avoidance.Rc_m
+    Rs, Rc = m.scenario.avoidance.Rs_m, m.scenario.max_Rc_m
     rings = EllipseCollection(
         widths=np.full(m.n, 2 * Rs),
         heights=np.full(m.n, 2 * Rs),

@@ -126,11 +126,12 @@ def plot_min_distance(res: SimResult, path: Path) -> None:
     if m.n > 1:
         ax.plot(log.t, log.nn_dist.min(axis=1), "k", lw=1.2, label="min pair distance")
     ax.axhline(a.Rs_m, color="r", ls="--", lw=1, label=f"Rs = {a.Rs_m} m")
-    ax.axhline(a.Rc_m, color="orange", ls=":", lw=1, label=f"Rc = {a.Rc_m} m")
+    Rc = m.scenario.max_Rc_m
+    ax.axhline(Rc, color="orange", ls=":", lw=1, label=f"Rc = {Rc:g} m")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
     ax.set_title(f"minimum distance between quadrotors: {res.min_distance_m:.3f} m", fontsize=9)
-    ax.set_ylim(0, max(4 * a.Rc_m, 1))
+    ax.set_ylim(0, max(4 * Rc, 1))
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -174,8 +174,8 @@ class LiveWeb:
             slot = self._slots(t, ts, np.where(known[:, None], pos, m.start_pos))
         err = np.hypot(pos[:, 0] - slot[:, 0], pos[:, 1] - slot[:, 1])
         err[~known | lost] = np.nan
-        nn, dmin = geometry(np.where(known[:, None], pos, 0.0), known & ~lost, m.scenario.avoidance.Rc_m)
-        Rc = m.scenario.avoidance.Rc_m
+        nn, dmin = geometry(np.where(known[:, None], pos, 0.0), known & ~lost, m.scenario.max_Rc_m)
+        Rc = m.scenario.max_Rc_m
         agents = []
         for i, a in enumerate(gs.agents.values()):
             agents.append(

@@ -125,7 +125,7 @@ def frames_from_record(path: str | Path, agent_logs: str | Path | None = None) -
         nn=log.nn_dist,
         tpos=log.target_pos[:, :, :2],
         Rs=scn.avoidance.Rs_m,
-        Rc=scn.avoidance.Rc_m,
+        Rc=scn.max_Rc_m,
         origin=origin,
         period_s=T,
         modes=_mode_names(heard.modes),
@@ -314,7 +314,7 @@ def frames_from_dir(folder: str | Path) -> Frames:
         nn=nn,
         tpos=tpos,
         Rs=scn.avoidance.Rs_m,
-        Rc=scn.avoidance.Rc_m,
+        Rc=scn.max_Rc_m,
         origin=origin,
         period_s=period,
     )

@@ -68,7 +68,7 @@ def mission_meta(m, source: str, origin, title: str = "", **more) -> dict:
         "groups": groups,
         "targets": list(m.target_ids),
         "Rs_m": scn.avoidance.Rs_m,
-        "Rc_m": scn.avoidance.Rc_m,
+        "Rc_m": scn.max_Rc_m,
         "origin": {"lat0_deg": origin.lat0_deg, "lon0_deg": origin.lon0_deg, "alt0_m": origin.alt0_m},
         "period_s": scn.control.period_s,
         "start": [[f(p[0]), f(p[1])] for p in m.start_pos],
