@@ -44,7 +44,9 @@ EXAMPLES = int(os.environ.get("ENCIRCLE_FUZZ_EXAMPLES", "120"))
 SEED = os.environ.get("ENCIRCLE_FUZZ_SEED")
 TRIED: Counter = Counter()  # (property, exit code) -> examples tried
 
-NAMES = list_builtin_scenarios()
+# the paper's scenarios, and one of the generated stress scenarios (scripts/make_stress_scenarios.py; the others
+# have the same fields and differ only in size, which would only slow the runs and crowd out the rest)
+NAMES = [n for n in list_builtin_scenarios() if not n.startswith(("stress-", "tight-"))] + ["stress-crossing-3d-v3"]
 TEXTS = {n: (builtin_scenarios_dir() / f"{n}.yaml").read_text() for n in NAMES}
 BASES = {n: yaml.safe_load(t) for n, t in TEXTS.items()}
 RUN_OUTPUTS = {"metrics.json", "scenario.json", "timeseries.csv", "targets.csv", "distance.csv", "pair_min_distance.csv"}

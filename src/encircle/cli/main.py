@@ -341,14 +341,18 @@ def compare(
     ray: str | None = typer.Option(
         None, "--ray", help="run the trials on this Ray cluster (host:port, or 'local'); needs the ray extra"
     ),
+    safety: str | None = typer.Option(
+        None, "--safety", help="comma-separated avoidance.safety options to compare as well (default: the scenario's)"
+    ),
 ):
-    """Paired Monte Carlo comparison of methods: comparison.csv/.md, stats.json (Wilcoxon), fig9.png."""
+    """Paired Monte Carlo comparison of methods (and safety options): comparison.csv/.md, stats.json (Wilcoxon), fig9.png."""
     from encircle.experiments.compare import compare as run_compare
 
     ms = [m.strip() for m in methods.split(",") if m.strip()]
     bad = [m for m in ms if m not in METHODS]
     if bad:
         _fail(f"--methods: unknown method(s) {', '.join(bad)} (known: {', '.join(METHODS)})")
+    ss = [x.strip() for x in safety.split(",") if x.strip()] if safety else None
     overrides = parse_sets(set_)
     try:  # the file and the overrides, checked before any trial starts
         load_scenario(scenario, overrides)
@@ -357,7 +361,8 @@ def compare(
     out_dir = out_dir or Path("results") / f"compare-{Path(scenario).stem}"
     try:
         with _progress() as prog:
-            task = prog.add_task(f"{len(ms)} methods × {trials} trials", total=len(ms) * trials)
+            n_arms = len(ms) * len(ss or [None])
+            task = prog.add_task(f"{n_arms} arms × {trials} trials", total=n_arms * trials)
             run_compare(
                 scenario,
                 ms,
@@ -367,6 +372,7 @@ def compare(
                 overrides,
                 progress=lambda n, k: prog.update(task, completed=n),
                 ray_address=ray,
+                safety=ss,
             )
     except ScenarioError as exc:
         _fail(str(exc))

@@ -110,6 +110,23 @@ class VehicleConfig(Strict):
 
 
 # ------------------------------------------------------------------------------------------- avoidance
+class DeadlockConfig(Strict):
+    """Deadlock detection and resolution (control/deadlock.py): a hunter farther than ``err_min_m`` from
+    its slot that has not come ``progress_m`` closer within ``window_s`` while another agent is within Rc
+    adds a tangential bias of ``bias_mps2`` (to the right of its slot direction) for ``hold_s``."""
+
+    enabled: bool = Field(True, description="detect and resolve deadlocks (False: the paper's law as printed)")
+    err_min_m: float = bounded(
+        0.5, gt=0, le=MAX_LENGTH_M, unit="m", description="distance to the slot below which no agent is stuck"
+    )
+    window_s: float = bounded(2.0, gt=0, le=MAX_TIME_S, unit="s", description="time without progress before the bias fires")
+    progress_m: float = bounded(
+        0.25, gt=0, le=MAX_LENGTH_M, unit="m", description="progress towards the slot that resets the window"
+    )
+    bias_mps2: float = bounded(1.5, gt=0, le=MAX_ACCEL_MPS2, unit="m/s²", description="size of the tangential bias")
+    hold_s: float = bounded(2.0, gt=0, le=MAX_TIME_S, unit="s", description="how long a fired bias lasts")
+
+
 class AvoidanceConfig(Strict):
     """Collision avoidance between every pair of quadrotors (Eq. 5, docs/design.md §3.2)."""
 
@@ -140,6 +157,7 @@ class AvoidanceConfig(Strict):
     strict: bool = Field(
         False, description="a phase whose speed the avoidance cannot stop within Rc − Rs is an error, not a warning"
     )
+    deadlock: DeadlockConfig = Field(default_factory=DeadlockConfig, description="deadlock detection and resolution")
 
     @model_validator(mode="after")
     def _rs_lt_rc(self):

@@ -2,6 +2,7 @@
 
     nominal_command  (Eq. 12 consensus for tracking agents, position hold for the others, altitude hold; × γ1)
       → [formation law of a baseline method, simulator only]
+      → [deadlock bias: a tangential push for agents stuck away from their slots, control/deadlock.py]
       → avoidance filter (Eq. 5 summed, Eq. 35; or any AvoidanceFilter)
       → finalize       (acceleration cap, speed cap, Eq. 36 with tilt/thrust limits)
 
@@ -24,6 +25,7 @@ import numpy as np
 
 from encircle.control.attitude import AttitudeSetpoint, accel_to_attitude
 from encircle.control.consensus import altitude_hold, consensus_accel
+from encircle.control.deadlock import DeadlockResolver
 from encircle.control.filters import AvoidanceFilter
 from encircle.control.limits import clip_norm, speed_capped_accel
 from encircle.frames import GRAVITY
@@ -230,6 +232,7 @@ class ControlLaw:
     nominal: Callable[..., np.ndarray] = nominal_command
     finalize: Callable[..., tuple[AttitudeSetpoint, np.ndarray]] = finalize
     formation_law: FormationLaw | None = None
+    deadlock: DeadlockResolver | None = None  # tangential bias for stuck agents (control/deadlock.py)
 
 
 def command_step(law: ControlLaw, x: LawInputs, v_cap: float | None, neighbours: Neighbours | None = None) -> Command:
@@ -241,6 +244,8 @@ def command_step(law: ControlLaw, x: LawInputs, v_cap: float | None, neighbours:
     u = law.nominal(law.cfg, own=x.own, formation=x.formation, target=x.target, gains=x.gains, edges=x.edges, hold=x.hold)
     if law.formation_law is not None:
         u = law.formation_law(u, x)
+    if law.deadlock is not None:  # part of the nominal command: avoidance and the caps act on it
+        u = u + law.deadlock.bias(x.own.pos, x.target.p + x.formation.p - x.own.pos, x.hold.tracking, neighbours)
     law.avoidance.set_speed_cap(v_cap)
     if neighbours is None:
         u = law.avoidance.swarm(u, x.own.pos, x.own.vel)

@@ -120,6 +120,7 @@ def compute_metrics(res: SimResult) -> dict:
         "n_agents": m.n,
         "vehicle_model": scn.vehicle.model,
         "avoidance": {"method": scn.avoidance.method, "form": scn.avoidance.form, **res.extra.get("avoidance", {})},
+        "deadlock": {"enabled": scn.avoidance.deadlock.enabled, **res.extra.get("deadlock", {})},
         "encirclement_threshold_m": scn.metrics.encirclement_threshold_m,
         "min_distance_m": _fin(res.min_distance_m),
         "min_distance_pair": [m.ids[i] for i in res.min_pair] if res.min_pair[0] >= 0 else None,

@@ -57,8 +57,9 @@ def trial_dict(base: dict, k: int) -> dict:
     return d
 
 
-def run_trial(args) -> tuple[dict, dict | None]:
-    """``(base, method, k, keep_log)`` → (metrics row, log arrays for the figures or None)."""
+def run_trial(args, metrics_out: dict | None = None) -> tuple[dict, dict | None]:
+    """``(base, method, k, keep_log)`` → (metrics row, log arrays for the figures or None); the run's whole
+    metrics dict goes to ``metrics_out["metrics"]`` when that is given."""
     base, method, k, keep_log = args
     from encircle.experiments.metrics import compute_metrics
     from encircle.sim.runner import simulate
@@ -68,6 +69,8 @@ def run_trial(args) -> tuple[dict, dict | None]:
     scn = load_scenario_dict(d, f"{d.get('name')}[trial {k}, {method}]")
     res = simulate(scn)
     m = compute_metrics(res)
+    if metrics_out is not None:
+        metrics_out["metrics"] = m
     row = {
         "method": method,
         "trial": k,

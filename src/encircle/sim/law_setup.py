@@ -5,6 +5,7 @@ baseline methods APF and leader–follower, their formation law (simulator only)
 from __future__ import annotations
 
 from encircle.config.scenario import Scenario
+from encircle.control.deadlock import DeadlockParams, DeadlockResolver
 from encircle.control.law import ControlLaw, LawConfig, LawInputs, finalize, nominal_command
 from encircle.sim.mission import Mission
 
@@ -28,4 +29,16 @@ def build_control_law(scn: Scenario, mission: Mission) -> ControlLaw:
             slot_p, slot_v, slot_a = x.target.p + x.formation.p, x.target.v + x.formation.v, x.target.a + x.formation.a
             return baseline_formation(scn, mission, u, x.own.pos, x.own.vel, x.hold.tracking, slot_p, slot_v, slot_a, cfg.gamma1)
 
-    return ControlLaw(cfg, mission.avoidance, nominal, fin, formation_law)
+    return ControlLaw(cfg, mission.avoidance, nominal, fin, formation_law, deadlock_resolver(scn, mission))
+
+
+def deadlock_resolver(scn: Scenario, mission: Mission) -> DeadlockResolver | None:
+    """The scenario's deadlock rule (``avoidance.deadlock``); "another agent near" means within the
+    avoidance filter's sensing range (Rc for Eq. 5), or Rc where the method has no filter (APF: its
+    influence distance, which is Rc by default)."""
+    d = scn.avoidance.deadlock
+    if not d.enabled:
+        return None
+    near = float(mission.avoidance.sensing_range) or float(scn.max_Rc_m)
+    p = DeadlockParams(near, d.err_min_m, d.window_s, d.progress_m, d.bias_mps2, d.hold_s)
+    return DeadlockResolver(p, scn.control.period_s)

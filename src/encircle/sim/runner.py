@@ -120,5 +120,7 @@ def simulate(
         rec.vehicle(info)
         if progress is not None:
             progress(k + 1, K)
-    extra = {} if refs.perception is None else {"perception": refs.perception}
+    extra: dict[str, object] = {} if refs.perception is None else {"perception": refs.perception}
+    if law.deadlock is not None:
+        extra["deadlock"] = law.deadlock.counters()
     return rec.result(time.perf_counter() - wall0, extra)
