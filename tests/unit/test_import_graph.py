@@ -12,7 +12,8 @@ annotations only and do not count. Two graphs are checked:
 Layering of the packages, bottom to top; a package imports only packages of lower layers
 (``test_packages_follow_the_layering`` checks the package graph against ``LAYERS``)::
 
-    frames, geodesy, staging   coordinates, geodetic origin, atomic output folders
+    frames, geodesy, staging,  coordinates, geodetic origin, atomic output folders,
+    procs                      child processes that die with their parent, watched
     control                    the control law, gains, graphs, avoidance, filters, baselines
     dynamics, perception       vehicle models; cameras, detectors, localization, target filters
     config                     scenario files, validated with the control and perception helpers
@@ -49,7 +50,7 @@ PKG = "encircle"
 LAYERS: tuple[frozenset[str], ...] = tuple(
     frozenset(layer.split())
     for layer in (
-        "frames geodesy staging",
+        "frames geodesy staging procs",
         "control",
         "dynamics perception",
         "config",

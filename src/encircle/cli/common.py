@@ -53,14 +53,18 @@ def fail(msg: str, code: int = 2) -> NoReturn:
 
 def output_dir(out_dir: Path) -> list[Path]:
     """Fail (exit 2) unless ``out_dir`` can be written and replaced safely
-    (:func:`encircle.staging.check_output_dir`); returns its missing parent folders, outermost first."""
-    from encircle.staging import OutputDirError, check_output_dir
+    (:func:`encircle.staging.check_output_dir`) and no other run is writing it now: its lock
+    (:func:`encircle.staging.acquire_output`) is taken here, the command gives it back with
+    :func:`encircle.staging.release_output` at its end (or at exit). Returns its missing parent folders,
+    outermost first."""
+    from encircle.staging import OutputDirError, acquire_output, check_output_dir
 
     try:
-        return check_output_dir(out_dir)
+        missing = check_output_dir(out_dir)
+        acquire_output(out_dir)
     except OutputDirError as exc:
         fail(str(exc))
-    raise AssertionError("unreachable")
+    return missing
 
 
 def progress() -> Progress:

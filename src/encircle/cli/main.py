@@ -8,7 +8,6 @@ ground, swarm, replay) and :mod:`encircle.cli.bench_cmds` (bench, sweep), which 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import sys
@@ -54,8 +53,18 @@ def run_scenario(
     strict: bool = False,
 ) -> dict:
     """Validate, check the memory and disk the run needs, simulate, and write ``out_dir`` whole or not at all.
-    Input errors exit with code 2 and one line (file, field, reason) before anything is written; a phase
+    Input errors exit with code 2 and one line (file, field, reason) before anything is written; so does
+    another run writing ``out_dir`` at the same time (its lock, ``encircle.staging.output_lock``). A phase
     the avoidance cannot keep safe is a warning (an error with ``strict``)."""
+    from encircle.staging import release_output
+
+    try:
+        return _run_scenario(scenario, Path(out_dir), sets, seed, plots, animation, quiet, strict)
+    finally:
+        release_output(out_dir)
+
+
+def _run_scenario(scenario: str, out_dir: Path, sets, seed, plots, animation, quiet: bool, strict: bool) -> dict:
     overrides = parse_sets(sets or [])
     if seed is not None:
         overrides["seed"] = seed
@@ -87,13 +96,14 @@ def run_scenario(
         warn_feasibility(scn, scenario)
     from encircle.sim.output import write_run
     from encircle.sim.runner import simulate
-    from encircle.staging import staged_dir
+    from encircle.staging import SCRATCH, release_output, scratch_dir, staged_dir
 
     staging = None
     if budget.store == "disk" and scn.log.dir is None:
         # a disk log is written next to the output while the run goes and moved into OUT/log before OUT
-        # appears, so a run that fails leaves no half-written output folder
-        staging = out_dir.parent / f".{out_dir.name}.log-{os.getpid()}"
+        # appears, so a run that fails leaves no half-written output folder (and one killed with SIGKILL
+        # leaves a marked folder that the next run removes)
+        staging = scratch_dir(out_dir, "log")
         scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(staging)})})
     ok = False
     try:
@@ -118,6 +128,7 @@ def run_scenario(
                     progress=lambda k, n: prog.update(anim_task, completed=k, total=n),
                 )
                 if staging is not None and staging.exists():
+                    (staging / SCRATCH).unlink(missing_ok=True)
                     staging.rename(tmp / "log")
         ok = True
     except ModelLoadError as exc:
@@ -130,6 +141,7 @@ def run_scenario(
         if staging is not None and staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
         if not ok:
+            release_output(out_dir)  # its lock file goes before the parents it created
             _remove_empty(missing)
     if not quiet:
         print_metrics(metrics, out_dir)

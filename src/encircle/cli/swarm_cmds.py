@@ -17,6 +17,26 @@ from encircle.cli.common import output_dir, print_metrics, print_summary_json
 from encircle.cli.common import parse_sets as _sets
 
 
+def _watch_launcher() -> None:
+    """Started by ``encircle swarm`` (``ENCIRCLE_LAUNCHER_PID``): exit at once should the launcher be gone.
+    A second guard next to the kernel's parent-death signal (``encircle.procs``)."""
+    import os
+    import threading
+    import time
+
+    pid = os.environ.get("ENCIRCLE_LAUNCHER_PID", "")
+    if not pid.isdigit():
+        return
+    launcher = int(pid)
+
+    def watch() -> None:
+        while os.getppid() == launcher:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="watch-launcher", daemon=True).start()
+
+
 def agent_cmd(
     id: int = typer.Option(..., "--id", help="agent index in the scenario (0-based, scenario order) = wire id"),
     scenario: str = typer.Option(..., "--scenario", help="scenario YAML file or built-in name"),
@@ -43,6 +63,7 @@ def agent_cmd(
     stale: float = typer.Option(0.25, help="a neighbour older than this leaves consensus/avoidance (s)"),
 ):
     """One agent: its own vehicle model (SITL) and the distributed law at the control rate."""
+    _watch_launcher()
     from encircle.config.scenario import ScenarioError
     from encircle.swarm.agent import AgentOptions
     from encircle.swarm.process import agent_main
@@ -105,6 +126,7 @@ def ground_cmd(
     ),
 ):
     """The ground station: monitor, command (with acks and retries), record every message."""
+    _watch_launcher()
     from encircle.config.scenario import ScenarioError
     from encircle.swarm.ground import ground_main
 
@@ -197,17 +219,68 @@ def swarm_cmd(
         animation=animation,
         ground_args=ground_args,
     )
+    cfg.on_event = _print_event
     typer.echo(
         f"swarm {scn.name}: {len(scn.agents)} agents + ground station over mosquitto "
         f"({'lockstep' if lockstep else 'free-running 20 Hz'}{', secure' if secure else ''}{', TLS' if tls else ''})",
         err=True,
     )
+    from encircle.staging import release_output
+
     try:
         m = run_swarm(cfg)
     except KeyboardInterrupt:
         typer.echo("interrupted: every process and the broker were stopped", err=True)
         raise typer.Exit(130) from None
+    except RuntimeError as exc:
+        _fail(str(exc), 1)
+    finally:
+        release_output(out_dir)
     _print(m, out_dir)
+    raise typer.Exit(_print_outcome(m))
+
+
+def _event_line(e: dict) -> str:
+    t = "      —" if e.get("t") is None else f"{e['t']:7.2f}"
+    tag = "planned" if e.get("planned") else "FAULT  "
+    return f"{t} s  {tag}  {e.get('process', '?'):<10} {e['event']}: {e.get('detail', '')}"
+
+
+def _print_event(e: dict) -> None:
+    """A fault-timeline event as the launcher sees it (stderr, one line)."""
+    from encircle.cli.common import console
+
+    console.print(_event_line(e), soft_wrap=True, highlight=False, markup=False)
+
+
+def _print_outcome(m: dict) -> int:
+    """The fault timeline and the outcome after the results; returns the exit code (docs/cli.md)."""
+    from encircle.cli.common import out
+
+    sw = m.get("swarm", {})
+    tl, oc = sw.get("fault_timeline", []), sw.get("outcome") or {}
+    if tl:
+        out.print("fault timeline (mission time):", highlight=False)
+        for e in sorted(tl, key=lambda e: (e.get("t") is None, e.get("t") or 0.0)):
+            out.print("  " + _event_line(e), soft_wrap=True, highlight=False, markup=False)
+    gs = sw.get("ground_station") or {}
+    if gs.get("note"):
+        out.print(f"ground station: {gs['note']}", soft_wrap=True, highlight=False, markup=False)
+    if sw.get("error"):
+        out.print(f"error: {sw['error']}", soft_wrap=True, highlight=False, markup=False)
+    code = int(oc.get("exit_code", 0))
+    if code:
+        first = oc.get("first_fault") or {}
+        what = f"{first.get('process')} {first.get('event')} ({first.get('detail')})" if first else sw.get("error", "")
+        out.print(
+            f"the mission did not complete as planned: {oc.get('faults', 0)} fault(s), first: {what}; exit code {code}",
+            soft_wrap=True,
+            highlight=False,
+            markup=False,
+        )
+    else:
+        out.print("the mission completed as planned (every event in the timeline was planned)", highlight=False)
+    return code
 
 
 def replay_cmd(
@@ -240,9 +313,14 @@ def replay_cmd(
         return
     if record.is_dir():
         _fail(f"{record} is a folder: only --web plays an output folder")
+    from encircle.staging import release_output
+
     out_dir = out_dir or Path("results") / record.stem
     output_dir(out_dir)
-    m = replay(record, out_dir, agent_logs=agent_logs, plots=not no_plots, animation=animation)
+    try:
+        m = replay(record, out_dir, agent_logs=agent_logs, plots=not no_plots, animation=animation)
+    finally:
+        release_output(out_dir)
     _print(m, out_dir)
 
 

@@ -17,7 +17,8 @@
 
 User names: ``agent-<id>`` for agents, ``ground-station`` for the ground station.
 
-``MosquittoBroker`` runs ``mosquitto -c mosquitto.conf`` as a child process, waits until the port accepts
+``MosquittoBroker`` runs ``mosquitto -c mosquitto.conf`` as a child process (its own process group, killed by
+the kernel when this process dies: ``encircle.procs``), waits until the port accepts
 TCP connections, can be stopped and started again on the same port (fault tests), and stops the process
 on ``__exit__``, garbage collection and interpreter exit.
 """
@@ -42,6 +43,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+
+from encircle.procs import child_popen_kwargs
 
 from .messages import MAX_AGENT_ID
 from .topics import swarm_prefix
@@ -420,6 +423,11 @@ class MosquittoBroker:
         return proc.pid if proc is not None and proc.poll() is None else None  # as `running`
 
     @property
+    def process(self) -> subprocess.Popen | None:
+        """The mosquitto process of the last ``start()`` (running or not); None before the first."""
+        return self._proc
+
+    @property
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
 
@@ -427,8 +435,12 @@ class MosquittoBroker:
         if self.running:
             return self
         with open(self.log_path, "ab") as log:
-            self._proc = subprocess.Popen(
-                [self._binary, "-c", str(self.setup.conf_path)], stdin=subprocess.DEVNULL, stdout=log, stderr=log
+            self._proc = subprocess.Popen(  # dies with this process, however it dies (encircle.procs)
+                [self._binary, "-c", str(self.setup.conf_path)],
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=log,
+                **child_popen_kwargs(),
             )
         self._finalizer.detach()
         self._finalizer = weakref.finalize(self, MosquittoBroker._finalize, [self._proc], self._tmp)

@@ -372,10 +372,32 @@ class GroundStation:
         self.step()
 
 
-def write_summary(gs: GroundStation, path) -> None:
+def write_summary(gs: GroundStation, path, final: bool = True) -> None:
+    """The monitor summary as JSON, replaced atomically; ``final`` False: a periodic one while the mission
+    runs (what is left should the station be killed), with its mission time."""
     from pathlib import Path
 
-    Path(path).write_text(json.dumps(gs.summary(), indent=1, default=str))
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps({**gs.summary(), "final": final, "mission_time_s": gs.mission_time()}, indent=1, default=str))
+    tmp.replace(p)
+
+
+def _periodic_summary(gs: GroundStation, summary: str | None, hook, every_s: float = 1.0):
+    """``hook`` plus a non-final summary every ``every_s`` (``ground_main``)."""
+    if not summary:
+        return hook
+    last = [time.monotonic()]
+
+    def tick() -> None:
+        if hook is not None:
+            hook()
+        now = time.monotonic()
+        if now - last[0] >= every_s:
+            last[0] = now
+            write_summary(gs, summary, final=False)
+
+    return tick
 
 
 def _ground_record(record: str, scn: Scenario, m, swarm: str, origin: GeodeticOrigin, lockstep: bool, faults: dict | None):
@@ -496,7 +518,7 @@ def ground_main(
     gs = GroundStation(scn, tr, swarm=swarm, origin=origin, record=rec, lost_after_s=lost_after_s, mission=m)
     schedule = [parse_command(c) for c in commands or []]
     server, live = _ground_web(gs, web, password) if web is not None else (None, None)
-    hook = live.tick if live is not None else None
+    hook = _periodic_summary(gs, summary, live.tick if live is not None else None)
     stop = stop_flag()
     tr.start()
     try:

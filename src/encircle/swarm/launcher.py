@@ -26,7 +26,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -38,7 +37,9 @@ import yaml
 from encircle.comms.broker import AgentSpec, BrokerSetup, MosquittoBroker, Role, generate_swarm_config
 from encircle.comms.transport import InProcessBus
 from encircle.config.scenario import Scenario
+from encircle.procs import Children, Guardian, child_popen_kwargs
 from encircle.sim.mission import build_mission
+from encircle.staging import SCRATCH, lock_path, output_lock, scratch_dir, staged_dir
 from encircle.swarm.agent import Agent, AgentOptions
 from encircle.swarm.faults import FaultPlan
 from encircle.swarm.ground import GroundStation, parse_command
@@ -198,14 +199,35 @@ def in_process_result(run: InProcessRun):
 
 # ------------------------------------------------------------------------------------------ processes
 
+#: exit codes of ``encircle swarm`` by the kind of the first fault the launcher saw (docs/cli.md)
+EXIT_OK = 0
+EXIT_BROKER = 10  # the broker exited without the fault plan stopping it
+EXIT_GROUND = 11  # the ground station exited before the end (crash, signal)
+EXIT_AGENT = 12  # an agent process exited before the end without the fault plan killing it
+EXIT_OTHER = 13  # another watched child (a SITL flight controller...) exited before the end
+EXIT_STALLED = 14  # a process was stopped (SIGSTOP) or still running at the hard time limit
+EXIT_FAILSAFE = 15  # every process ran, but an agent ended the mission in a failsafe (hold, land, return)
+_EXIT_BY_KIND = {"broker": EXIT_BROKER, "ground": EXIT_GROUND, "agent": EXIT_AGENT}
+#: an agent's mode change for one of these reasons is a failsafe (swarm.agent ``_failsafes``)
+FAILSAFE_REASONS = ("comms_silent", "ground_station_silent", "geofence")
 
-def _pdeathsig():  # runs in the child before exec: die with the launcher
-    try:
-        import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
+def exit_code(event: dict) -> int:
+    """The exit code for one unplanned event of the fault timeline."""
+    if event["event"] in ("stopped", "continued", "hung"):
+        return EXIT_STALLED
+    if event["event"] == "failsafe":
+        return EXIT_FAILSAFE
+    return _EXIT_BY_KIND.get(event.get("kind", ""), EXIT_OTHER)
+
+
+def outcome(timeline: list[dict]) -> dict:
+    """``{"exit_code", "completed_as_planned", "faults", "first_fault"}``: the code of the first unplanned
+    event in time (usually the cause of the rest); 0 when every event was planned."""
+    faults = sorted((e for e in timeline if not e.get("planned")), key=lambda e: (e["t"] is None, e["t"] or 0.0))
+    if not faults:
+        return {"exit_code": EXIT_OK, "completed_as_planned": True, "faults": 0, "first_fault": None}
+    return {"exit_code": exit_code(faults[0]), "completed_as_planned": False, "faults": len(faults), "first_fault": faults[0]}
 
 
 @dataclass
@@ -226,11 +248,15 @@ class SwarmRun:
     keep_run_files: bool = True
     quiet: bool = True
     on_start: Callable[[BrokerSetup, float], object] | None = None  # run in a thread once the start signal is written (tests)
+    on_event: Callable[[dict], object] | None = None  # each fault-timeline event as the launcher sees it (the CLI prints it)
 
 
 def _spawn(args: list[str], log: Path) -> subprocess.Popen:
+    """``python -m encircle.cli.swarm_cmds ARGS``: its own process group, killed by the kernel when the
+    launcher dies (``encircle.procs``); ``ENCIRCLE_LAUNCHER_PID`` lets it watch the launcher too."""
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
+    env["ENCIRCLE_LAUNCHER_PID"] = str(os.getpid())
     f = open(log, "wb")
     try:
         return subprocess.Popen(
@@ -239,23 +265,10 @@ def _spawn(args: list[str], log: Path) -> subprocess.Popen:
             stdout=f,
             stderr=subprocess.STDOUT,
             env=env,
-            preexec_fn=_pdeathsig,
+            **child_popen_kwargs(),
         )
     finally:
         f.close()
-
-
-def _stop_children(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    end = time.time() + grace_s
-    for p in procs:
-        try:
-            p.wait(max(0.05, end - time.time()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(2.0)
 
 
 def _tail(path: Path, n: int = 1500) -> str:
@@ -267,14 +280,19 @@ def _tail(path: Path, n: int = 1500) -> str:
 
 class _SwarmSession:
     """The processes of one ``run_swarm``: its hidden run folder, the broker, the ground station and the
-    agents (steps 1–3 of the module docstring)."""
+    agents (steps 1–3 of the module docstring), watched as :class:`encircle.procs.Children`."""
 
     def __init__(self, cfg: SwarmRun):
         self.cfg, scn = cfg, cfg.scenario
         self.m = m = build_mission(scn)
-        out_dir = Path(cfg.out_dir)
-        out_dir.parent.mkdir(parents=True, exist_ok=True)
-        self.run = run = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.swarm-", dir=out_dir.parent))
+        self.t_launch = time.time()
+        self.t0: float | None = None
+        self.run = run = scratch_dir(cfg.out_dir, "swarm")
+        # cleans up should this process die without doing so (SIGKILL): the children's groups, the run
+        # folder, the output folder's lock file
+        self.guardian = Guardian(SCRATCH)
+        self.guardian.folder(run)
+        self.guardian.lock(lock_path(cfg.out_dir))
         self.logs, self.ready, self.record = run / "logs", run / "ready", run / "record.encrec"
         self.logs.mkdir()
         self.ready.mkdir()
@@ -286,10 +304,22 @@ class _SwarmSession:
         ]
         self.setup = generate_swarm_config(run / "broker", cfg.swarm, specs, secure=cfg.secure, tls=cfg.tls)
         self.broker = MosquittoBroker(self.setup)
-        self.procs: list[subprocess.Popen] = []
+        self.children = Children(clock=self.mission_time, guardian=self.guardian)
         self.names = ["ground"] + [f"agent-{i}" for i in range(m.n)]
-        self.timeline: list[dict] = []
-        self.t0: float | None = None
+        self.error: str | None = None
+
+    def mission_time(self) -> float:
+        """Seconds since the mission start (before it: since the launch, negative once t0 is known)."""
+        return time.time() - (self.t0 if self.t0 is not None else self.t_launch)
+
+    @property
+    def timeline(self) -> list[dict]:
+        return self.children.events
+
+    @property
+    def procs(self) -> list[subprocess.Popen]:
+        """The ground station and the agents, in ``self.names`` order."""
+        return [p for n in self.names if (p := self.children[n].proc) is not None]
 
     def common_args(self) -> list[str]:
         cfg, setup = self.cfg, self.setup
@@ -311,9 +341,10 @@ class _SwarmSession:
         return args + (["--lockstep"] if cfg.lockstep else [])
 
     def start_processes(self) -> None:
-        """The broker, then the ground station and one process per agent."""
+        """The broker, then the ground station and one process per agent, each added to the watch list."""
         cfg, common = self.cfg, self.common_args()
         self.broker.start()
+        self.children.add("broker", "mosquitto", self.broker.process, str(self.broker.log_path))
         gs_args = [
             "ground",
             *common,
@@ -329,7 +360,7 @@ class _SwarmSession:
         ]
         for c in cfg.commands:
             gs_args += ["--command", c]
-        self.procs.append(_spawn(gs_args, self.logs / "ground.log"))
+        self.children.add("ground", "ground", _spawn(gs_args, self.logs / "ground.log"), str(self.logs / "ground.log"))
         for i in range(self.m.n):
             a_args = [
                 "agent",
@@ -343,16 +374,18 @@ class _SwarmSession:
                 *cfg.faults.to_args(),
                 *cfg.agent_args,
             ]
-            self.procs.append(_spawn(a_args, self.logs / f"agent-{i}.log"))
+            log = self.logs / f"agent-{i}.log"
+            self.children.add("agent", f"agent-{i}", _spawn(a_args, log), str(log))
 
     def wait_ready_and_start(self) -> None:
         """Wait until every process is connected and subscribed, then write the start signal."""
         cfg, ready = self.cfg, self.ready
         end = time.time() + cfg.ready_timeout_s
         while not all((ready / n).exists() for n in self.names):
-            for p, n in zip(self.procs, self.names):
-                if p.poll() is not None:
-                    raise RuntimeError(f"{n} exited with {p.returncode} before the start:\n{_tail(self.logs / (n + '.log'))}")
+            for c in self.children.items:
+                if c.proc is not None and c.proc.poll() is not None:
+                    log = Path(c.log) if c.log else self.logs / f"{c.name}.log"
+                    raise RuntimeError(f"{c.name} exited with {c.proc.returncode} before the start:\n{_tail(log)}")
             if time.time() > end:
                 missing = [n for n in self.names if not (ready / n).exists()]
                 raise TimeoutError(f"not ready after {cfg.ready_timeout_s} s: {missing}")
@@ -366,18 +399,45 @@ class _SwarmSession:
 
             threading.Thread(target=cfg.on_start, args=(self.setup, self.t0), daemon=True).start()
 
-    def _fault(self, what: str, arg) -> None:
+    def _fault(self, te: float, what: str, arg) -> None:
+        """One planned fault: noted first (so what follows is marked planned), then done."""
         if what == "kill":
-            p = self.procs[1 + int(arg)]
-            if p.poll() is None:
+            name = f"agent-{int(arg)}"
+            self._report(self.children.planned(name, "kill", "SIGKILL (fault plan)", arg=arg, planned_t=te))
+            p = self.children[name].proc
+            if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGKILL)
         elif what == "broker_stop":
+            self._report(
+                self.children.planned("mosquitto", "broker_stop", "SIGTERM (fault plan)", down=True, arg=None, planned_t=te)
+            )
             self.broker.stop()
         elif what == "broker_start":
             self.broker.start()
+            if self.broker.process is not None:
+                self.children.replace("mosquitto", self.broker.process)
+            self._report(self.children.note("mosquitto", "broker_start", "started again (fault plan)", arg=None, planned_t=te))
+
+    def _report(self, event: dict) -> None:
+        if self.cfg.on_event is not None:
+            try:
+                self.cfg.on_event(event)
+            except Exception:  # a printing callback must not stop the supervision
+                pass
+
+    def _early(self, child) -> bool:
+        """A clean exit that is still too early (free-running: before the end of the mission)."""
+        if self.cfg.lockstep or self.t0 is None or child.kind == "broker":
+            return child.kind == "broker"
+        return time.time() < self.t0 + self.cfg.scenario.duration_s - 0.5
+
+    def _poll(self) -> None:
+        for e in self.children.poll(early=self._early):
+            self._report(e)
 
     def supervise(self, progress=None) -> None:
-        """Run the fault plan on mission time until every process has ended (or the hard time limit)."""
+        """Run the fault plan on mission time and watch every child until the ground station and the agents
+        have ended (or the hard time limit: who is still running then is reported ``hung``)."""
         scn, t0 = self.cfg.scenario, self.t0
         if t0 is None:
             raise RuntimeError("supervise: call wait_ready_and_start() first (no start time yet)")
@@ -388,77 +448,159 @@ class _SwarmSession:
         while time.time() < hard_end:
             now = time.time()
             while events and now >= t0 + events[0][0]:
-                te, what, arg = events.pop(0)
-                self._fault(what, arg)
-                self.timeline.append({"event": what, "arg": arg, "planned_t": te, "t": time.time() - t0})
-            if all(p.poll() is not None for p in self.procs):
+                self._fault(*events.pop(0))
+            self._poll()
+            if not self.children.running(("ground", "agent")):
                 break
             if progress is not None:
                 progress(min(K, int((now - t0) / T)), K)
             time.sleep(0.02)
-        failed = {
-            n: p.returncode
-            for p, n in zip(self.procs, self.names)
-            if p.poll() is not None and p.returncode not in (0, -signal.SIGKILL)
-        }
-        if failed:
-            first = next(iter(failed))
-            raise RuntimeError(f"process(es) failed {failed}:\n{_tail(self.logs / (first + '.log'))}")
+        self._poll()
+        left = [c.name for c in self.children.running(("ground", "agent"))]
+        for e in self.children.hung(left):
+            self._report(e)
 
     def stop(self) -> None:
-        _stop_children(self.procs)
+        """Every child: the ground station and the agents first, then the broker (SIGTERM, then SIGKILL)."""
+        self.children.stop_all(order=("agent", "ground"))
         self.broker.close()
 
+    def ground_summary(self) -> dict:
+        """The ground station's counters: its last summary (written every second and at its end)."""
+        p = self.run / "ground.json"
+        keys = ("messages", "accepted", "rejected", "agents", "commands")
+        try:
+            gsum = json.loads(p.read_text())
+        except (OSError, ValueError):
+            return {**{k: None for k in keys}, "complete": False, "note": "the ground station wrote no summary"}
+        out = {k: gsum.get(k) for k in keys}
+        final = bool(gsum.get("final", True))
+        out["complete"] = final
+        if not final:
+            out["note"] = f"the ground station ended early: its counters as of mission time {gsum.get('mission_time_s')} s"
+        return out
+
+    def failsafe_events(self) -> list[dict]:
+        """Agents that ended the mission in a failsafe (the last mode change was for a failsafe reason)."""
+        out = []
+        for i in range(self.m.n):
+            p = self.logs / f"agent-{i}.json"
+            try:
+                s = json.loads(p.read_text())
+            except (OSError, ValueError):
+                continue
+            modes = [e for e in s.get("events", []) if e.get("event") == "mode" and e.get("reason") != "touchdown"]
+            if modes and modes[-1].get("reason") in FAILSAFE_REASONS:
+                e = modes[-1]
+                t = e.get("t")
+                out.append(
+                    {
+                        "t": None if t is None else round(float(t), 3),
+                        "process": f"agent-{i}",
+                        "kind": "agent",
+                        "event": "failsafe",
+                        "detail": f"{e.get('mode')} ({e['reason']}) until the end; final mode {s.get('final_mode')}",
+                        "planned": False,
+                    }
+                )
+        return out
+
     def write_results(self) -> dict:
-        """Step 4: the recording and the agents' logs → ``OUT/metrics.json`` and figures; the run's files
-        go to ``OUT/swarm/`` (or are removed)."""
+        """Step 4: the recording and the agents' logs → ``OUT/metrics.json`` and figures, with the fault
+        timeline and the outcome; the run's files go to ``OUT/swarm/`` (or are removed). When the
+        recording cannot be replayed, ``OUT`` still gets ``metrics.json`` (the timeline, the outcome,
+        the error) and ``swarm/``."""
         from encircle.swarm.replay import replay
 
         cfg, run, out_dir = self.cfg, self.run, Path(self.cfg.out_dir)
-        (run / "timeline.json").write_text(json.dumps({"t0": self.t0, "faults": self.timeline}, indent=1))
-        metrics = replay(
-            self.record, out_dir, agent_logs=self.logs, plots=cfg.plots, animation=cfg.animation, scenario=cfg.scenario
-        )
-        gsum = json.loads((run / "ground.json").read_text()) if (run / "ground.json").exists() else {}
-        metrics["swarm"].update(
-            {
-                "mode": "lockstep" if cfg.lockstep else "free-running",
-                "secure": cfg.secure,
-                "tls": cfg.tls,
-                "faults": asdict(cfg.faults),
-                "fault_timeline": self.timeline,
-                "ground_station": {k: gsum.get(k) for k in ("messages", "accepted", "rejected", "agents", "commands")},
-                "agents": _agent_summaries(self.logs, self.m.n),
-            }
-        )
+        for e in self.failsafe_events():
+            self.timeline.append(e)
+            self._report(e)
+        result = outcome(self.timeline)
+        (run / "timeline.json").write_text(json.dumps({"t0": self.t0, "faults": self.timeline, "outcome": result}, indent=1))
+        swarm = {
+            "mode": "lockstep" if cfg.lockstep else "free-running",
+            "secure": cfg.secure,
+            "tls": cfg.tls,
+            "faults": asdict(cfg.faults),
+            "fault_timeline": self.timeline,
+            "outcome": result,
+            "ground_station": self.ground_summary(),
+            "agents": _agent_summaries(self.logs, self.m.n),
+        }
+        try:
+            metrics = replay(
+                self.record, out_dir, agent_logs=self.logs, plots=cfg.plots, animation=cfg.animation, scenario=cfg.scenario
+            )
+        except Exception as exc:  # no usable recording: write what there is
+            self.error = f"the recording could not be replayed: {type(exc).__name__}: {exc}"
+            metrics = {"scenario": cfg.scenario.name, "seed": cfg.scenario.seed, "swarm": {"error": self.error}}
+            with staged_dir(out_dir):
+                pass  # OUT (marked as encircle's), filled below
+            if result["completed_as_planned"]:
+                result.update(exit_code=1, completed_as_planned=False)
+        metrics["swarm"].update(swarm)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
-        if cfg.keep_run_files:
+        self._keep_run_files(cfg.keep_run_files)
+        return metrics
+
+    def _keep_run_files(self, keep: bool) -> None:
+        """The hidden run folder becomes ``OUT/swarm`` (or is removed)."""
+        run, out_dir = self.run, Path(self.cfg.out_dir)
+        if keep:
             dst = out_dir / "swarm"
             if dst.exists():
                 shutil.rmtree(dst)
+            (run / SCRATCH).unlink(missing_ok=True)
             shutil.move(str(run), str(dst))
         else:
             shutil.rmtree(run, ignore_errors=True)
-        return metrics
+
+    def write_failure(self, error: str) -> Path:
+        """A run that failed before its mission could be replayed: ``OUT/metrics.json`` with the error and
+        the fault timeline, and the run's files in ``OUT/swarm``; returns that folder."""
+        out_dir = Path(self.cfg.out_dir)
+        try:
+            (self.run / "timeline.json").write_text(json.dumps({"t0": self.t0, "faults": self.timeline}, indent=1))
+            with staged_dir(out_dir):
+                pass
+            doc = {
+                "scenario": self.cfg.scenario.name,
+                "seed": self.cfg.scenario.seed,
+                "swarm": {"error": error, "fault_timeline": self.timeline, "outcome": {**outcome(self.timeline), "exit_code": 1}},
+            }
+            (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2, default=str))
+            self._keep_run_files(True)
+            return out_dir / "swarm"
+        except (OSError, ValueError):  # pragma: no cover - the output folder itself is the problem
+            return self.run
 
 
 def run_swarm(cfg: SwarmRun, progress=None) -> dict:
-    """See the module docstring. Returns the metrics (also in ``OUT/metrics.json``)."""
-    session = _SwarmSession(cfg)
-    try:
-        session.start_processes()
-        session.wait_ready_and_start()
-        session.supervise(progress)
-    except KeyboardInterrupt:
-        session.stop()
-        shutil.rmtree(session.run, ignore_errors=True)
-        raise
-    except BaseException as exc:
-        session.stop()
-        raise RuntimeError(f"swarm run failed ({exc}); its files (logs, recording, broker config) are in {session.run}") from exc
-    finally:
-        session.stop()
-    return session.write_results()
+    """See the module docstring. Returns the metrics (also in ``OUT/metrics.json``); what the launcher saw
+    is in ``metrics["swarm"]["fault_timeline"]`` and ``["outcome"]`` (``exit_code``: :func:`outcome`).
+    Holds the output folder's lock (:func:`encircle.staging.output_lock`) throughout: a second run
+    into the same folder at once is refused with :class:`~encircle.staging.OutputBusyError`."""
+    with output_lock(cfg.out_dir):
+        session = _SwarmSession(cfg)
+        try:
+            try:
+                session.start_processes()
+                session.wait_ready_and_start()
+                session.supervise(progress)
+            except KeyboardInterrupt:
+                session.stop()
+                shutil.rmtree(session.run, ignore_errors=True)
+                raise
+            except BaseException as exc:
+                session.stop()
+                where = session.write_failure(f"{type(exc).__name__}: {exc}")
+                raise RuntimeError(f"swarm run failed ({exc}); its files (logs, broker config) are in {where}") from exc
+            finally:
+                session.stop()
+            return session.write_results()
+        finally:
+            session.guardian.close()
 
 
 def _agent_summaries(logs: Path, n: int) -> dict:
