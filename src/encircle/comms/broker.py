@@ -3,17 +3,24 @@
 ``generate_swarm_config`` writes into one directory:
 
 * ``mosquitto.conf``: one listener on loopback (``127.0.0.1:<port>``), ``set_tcp_nodelay true``,
-  ``persistence false``; when ``secure``: ``allow_anonymous false``, ``password_file``, ``acl_file``,
-  ``use_username_as_clientid true`` (a client's id is its user name, so nobody can take over another
-  agent's session by reusing its client id);
+  ``persistence false``, the resource limits of ``BrokerLimits`` (``max_packet_size`` sized from the
+  largest message of ``messages.py``, queue, inflight, connection and memory bounds); when ``secure``:
+  ``allow_anonymous false``, ``password_file``, ``acl_file``, ``use_username_as_clientid true`` (a
+  client's id is its user name, so nobody can take over another agent's session by reusing its client id
+  without its password);
 * ``passwd``: one random password per user (``secrets.token_urlsafe(24)``), hashed with
   ``mosquitto_passwd -U`` when that binary is on PATH, otherwise with the same PBKDF2-SHA512 format
   (``$7$101$salt$hash``) computed by ``hashlib``;
-* ``acl``: per user, see ``acl_text``; ``credentials.json`` (mode 0600): user name -> clear password, for
-  the agent processes;
-* with ``tls=True``: ``ca.crt``/``ca.key`` (a fresh CA) and ``server.crt``/``server.key`` (P-256,
-  SAN 127.0.0.1 + localhost) made with the ``openssl`` command line tool (the ``cryptography`` package is
-  not a dependency of the project), and the listener speaks TLS >= 1.2 only.
+* ``acl``: per user, see ``acl_text``;
+* with ``tls=True``: ``ca.crt`` (a fresh CA; its key is deleted once the server certificate is signed)
+  and ``server.crt``/``server.key`` (P-256, SAN 127.0.0.1 + localhost) made with the ``openssl`` command
+  line tool (the ``cryptography`` package is not a dependency of the project), and the listener speaks
+  TLS >= 1.2 only.
+
+Secrets (``credentials.json``: user name -> clear password, for the client processes; ``server.key``)
+go to ``secrets_dir`` (default: the config directory), which should be a private runtime folder
+(``private_runtime_dir``: mode 0700, outside any output folder, removed by the caller at the end), so
+that the config directory itself holds only hashes and public files and can be kept with the results.
 
 User names: ``agent-<id>`` for agents, ``ground-station`` for the ground station.
 
@@ -46,7 +53,7 @@ from pathlib import Path
 
 from encircle.procs import child_popen_kwargs
 
-from .messages import MAX_AGENT_ID
+from .messages import MAX_AGENT_ID, MAX_PAYLOAD, SIZES, MsgType
 from .topics import swarm_prefix
 
 GROUND_STATION_USER = "ground-station"
@@ -71,6 +78,80 @@ class AgentSpec:
     agent_id: int
     role: Role = Role.HUNTER
     group: int | None = None
+
+
+# --------------------------------------------------------------------------------------------- limits
+
+#: longest topic of the scheme: ``encircle/<64-character swarm>/cmd/group/65534``
+MAX_TOPIC_LEN = len("encircle/") + 64 + len("/cmd/group/") + len(str(MAX_AGENT_ID))
+#: what an MQTT v5 packet adds to a payload at most for our clients: fixed header (1 + 4-byte remaining
+#: length), topic length (2) + topic, packet id (2), properties (4-byte length + message expiry and slack)
+_PUBLISH_OVERHEAD = 1 + 4 + 2 + MAX_TOPIC_LEN + 2 + 4 + 32
+
+
+def largest_message() -> int:
+    """Largest payload of the wire format (``messages.py``): a COMMAND with a ``MAX_PAYLOAD`` formation."""
+    return max(max(SIZES.values()), SIZES[MsgType.COMMAND] + MAX_PAYLOAD)
+
+
+def largest_packet() -> int:
+    """Largest MQTT packet a swarm client legitimately sends or receives: the PUBLISH of the largest
+    message on the longest topic (CONNECT with a 256-byte password and SUBSCRIBE, which ``MqttClient``
+    splits, stay below it)."""
+    return largest_message() + _PUBLISH_OVERHEAD
+
+
+def _round_up(n: int, step: int) -> int:
+    return -(-n // step) * step
+
+
+@dataclass(frozen=True)
+class BrokerLimits:
+    """Resource bounds written into ``mosquitto.conf`` (mosquitto 2.0 options; see ``man mosquitto.conf``).
+
+    ``max_packet_size``: twice the largest packet we define, rounded up to 1 KiB (3 KiB for version 1 of
+    the wire format); mosquitto disconnects a client that sends a bigger packet as soon as it has read the
+    packet's length, before it allocates the payload. ``max_queued_messages``/``max_queued_bytes``: QoS 1
+    messages queued per client beyond those in flight (more are dropped); ``max_inflight_messages``:
+    QoS 1 messages in flight per client; ``max_connections``: per listener; ``memory_limit``: the broker's
+    heap (bytes). mosquitto 2.0 has no per-client message-rate limit; see docs/swarm.md.
+    """
+
+    max_packet_size: int = field(default_factory=lambda: _round_up(2 * largest_packet(), 1024))
+    max_queued_messages: int = 200
+    max_queued_bytes: int = 1 << 20
+    max_inflight_messages: int = 20
+    max_connections: int = -1  # -1: unlimited; generate_swarm_config sizes it from the swarm
+    memory_limit: int = 256 << 20
+
+    def __post_init__(self) -> None:
+        if not self.max_packet_size >= max(20, largest_packet()):
+            raise ValueError(f"max_packet_size {self.max_packet_size} < the largest packet we send ({largest_packet()} B)")
+
+    def conf_lines(self) -> list[str]:
+        return [
+            f"max_packet_size {self.max_packet_size}",
+            f"max_queued_messages {self.max_queued_messages}",
+            f"max_queued_bytes {self.max_queued_bytes}",
+            f"max_inflight_messages {self.max_inflight_messages}",
+            f"memory_limit {self.memory_limit}",
+        ]
+
+
+def swarm_connection_limit(n_clients: int) -> int:
+    """Connections a swarm's listener accepts: every client four times over (reconnects, tools) + 64."""
+    return 4 * int(n_clients) + 64
+
+
+def private_runtime_dir(prefix: str = "encircle-secrets-") -> Path:
+    """A new folder only this user can enter (0700) for secrets of one run: under ``$XDG_RUNTIME_DIR``
+    (a tmpfs, per user) when set, otherwise the system temporary folder. The caller removes it."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    if not (base and os.path.isdir(base) and os.access(base, os.W_OK)):
+        base = None
+    d = Path(tempfile.mkdtemp(prefix=prefix, dir=base))  # mkdtemp creates it 0700
+    os.chmod(d, 0o700)
+    return d
 
 
 def agent_username(agent_id: int) -> str:
@@ -193,16 +274,16 @@ authorityKeyIdentifier = keyid,issuer
 """
 
 
-def make_tls_files(directory: Path, days: int = 30) -> dict[str, Path]:
-    """A fresh CA and a server certificate for 127.0.0.1/localhost, with the ``openssl`` CLI."""
+def make_tls_files(directory: Path, days: int = 30, key_dir: Path | None = None) -> dict[str, Path]:
+    """A fresh CA and a server certificate for 127.0.0.1/localhost, with the ``openssl`` CLI. The server
+    key goes to ``key_dir`` (default ``directory``); the CA key is deleted once the certificate is signed
+    (nobody signs anything else with it)."""
     openssl = shutil.which("openssl")
     if openssl is None:
         raise BrokerError("openssl is not on PATH (needed for TLS); install it with `apt-get install openssl`")
     d = Path(directory)
-    files = {
-        k: d / f
-        for k, f in (("ca_cert", "ca.crt"), ("ca_key", "ca.key"), ("server_cert", "server.crt"), ("server_key", "server.key"))
-    }
+    k = Path(key_dir) if key_dir is not None else d
+    files = {"ca_cert": d / "ca.crt", "ca_key": k / "ca.key", "server_cert": d / "server.crt", "server_key": k / "server.key"}
     ca_cnf, srv_cnf, csr = d / "ca.cnf", d / "server.cnf", d / "server.csr"
     ca_cnf.write_text(_OPENSSL_CNF.format(cn="encircle test CA"))
     srv_cnf.write_text(_OPENSSL_CNF.format(cn="localhost"))
@@ -251,9 +332,8 @@ def make_tls_files(directory: Path, days: int = 30) -> dict[str, Path]:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
         if r.returncode != 0:
             raise BrokerError(f"{' '.join(cmd[:3])} failed: {r.stderr.strip()}")
-    for k in ("ca_key", "server_key"):
-        os.chmod(files[k], 0o600)
-    for f in (ca_cnf, srv_cnf, csr):
+    os.chmod(files["server_key"], 0o600)
+    for f in (ca_cnf, srv_cnf, csr, files.pop("ca_key")):
         f.unlink(missing_ok=True)
     return files
 
@@ -274,6 +354,10 @@ class BrokerSetup:
     acl_path: Path | None = None
     ca_cert: Path | None = None
     hasher: str | None = None
+    #: where the clear-text secrets are (``credentials.json``, ``server.key``): ``directory`` unless given
+    secrets_dir: Path | None = None
+    credentials_path: Path | None = None
+    limits: BrokerLimits = field(default_factory=BrokerLimits)
 
     def password(self, agent_id: int | None = None) -> str:
         """Password of an agent (``None``: the ground station)."""
@@ -288,6 +372,7 @@ def _conf_text(
     acl: Path | None,
     tls: Mapping[str, Path] | None,
     log_types: Iterable[str],
+    limits: BrokerLimits | None = None,
 ) -> str:
     lines = [
         "# generated by encircle.comms.broker",
@@ -299,12 +384,15 @@ def _conf_text(
         "log_dest stderr",
         *[f"log_type {t}" for t in log_types],
         "set_tcp_nodelay true",
+        *(limits.conf_lines() if limits is not None else []),
     ]
     if secure:
         lines += ["allow_anonymous false", f"password_file {passwd}", f"acl_file {acl}"]
     else:
         lines += ["allow_anonymous true"]
     lines += ["", f"listener {port} {host}", "protocol mqtt"]
+    if limits is not None and limits.max_connections >= 0:
+        lines += [f"max_connections {limits.max_connections}"]
     if secure:
         lines += ["use_username_as_clientid true"]
     if tls:
@@ -329,32 +417,45 @@ def generate_swarm_config(
     ground_station: bool = True,
     log_types: Iterable[str] = ("error", "warning", "notice"),
     use_mosquitto_passwd: bool | None = None,
+    secrets_dir: str | os.PathLike | None = None,
+    credentials: Mapping[str, str] | None = None,
+    limits: BrokerLimits | None = None,
 ) -> BrokerSetup:
-    """Write mosquitto.conf (+ passwd, acl, credentials.json, TLS files) for a swarm into ``directory``.
+    """Write mosquitto.conf (+ passwd, acl, TLS certificates) for a swarm into ``directory`` and the
+    secrets (credentials.json, server.key) into ``secrets_dir`` (default ``directory``; pass a
+    ``private_runtime_dir()`` to keep ``directory`` free of clear-text secrets).
 
     ``agents``: ``AgentSpec``s, or a mapping agent id -> role ('hunter' / 'recon').
-    ``port=None`` picks a free loopback port now.
+    ``port=None`` picks a free loopback port now. ``credentials``: user name -> password given by the user
+    (missing users get a random one). ``limits``: resource bounds (default ``BrokerLimits()``, with
+    ``max_connections`` from the number of clients).
     """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
+    sd = Path(secrets_dir) if secrets_dir is not None else d
+    sd.mkdir(parents=True, exist_ok=True, mode=0o700)
     specs = _normalize_agents(agents)
     port = free_port(host) if port is None else int(port)
-    setup = BrokerSetup(d, d / "mosquitto.conf", port, host, swarm, secure, agents=specs)
+    if limits is None:
+        limits = BrokerLimits(max_connections=swarm_connection_limit(len(specs) + 1))
+    setup = BrokerSetup(d, d / "mosquitto.conf", port, host, swarm, secure, agents=specs, secrets_dir=sd, limits=limits)
     swarm_prefix(swarm)  # validates the name
     if secure:
         users = [agent_username(a.agent_id) for a in specs] + ([GROUND_STATION_USER] if ground_station else [])
-        setup.credentials = {u: secrets.token_urlsafe(24) for u in users}
+        given = dict(credentials or {})
+        setup.credentials = {u: given.get(u) or secrets.token_urlsafe(24) for u in users}
         setup.passwd_path, setup.acl_path = d / "passwd", d / "acl"
         setup.hasher = write_password_file(setup.passwd_path, setup.credentials, use_mosquitto_passwd)
         setup.acl_path.write_text(acl_text(swarm, specs, ground_station))
         os.chmod(setup.acl_path, 0o600)
-        fd = os.open(d / "credentials.json", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        setup.credentials_path = sd / "credentials.json"
+        fd = os.open(setup.credentials_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as f:
             json.dump(setup.credentials, f, indent=1)
-    tls_files = make_tls_files(d) if tls else None
+    tls_files = make_tls_files(d, key_dir=sd) if tls else None
     if tls_files:
         setup.ca_cert = tls_files["ca_cert"]
-    setup.conf_path.write_text(_conf_text(port, host, secure, setup.passwd_path, setup.acl_path, tls_files, log_types))
+    setup.conf_path.write_text(_conf_text(port, host, secure, setup.passwd_path, setup.acl_path, tls_files, log_types, limits))
     return setup
 
 
@@ -386,7 +487,8 @@ class MosquittoBroker:
     """A mosquitto child process for ``setup`` (default: an open, anonymous broker on a free port in a
     temporary directory). Use as a context manager; ``stop()``/``start()`` keep the port."""
 
-    def __init__(self, setup: BrokerSetup | None = None, *, startup_timeout_s: float = 5.0):
+    def __init__(self, setup: BrokerSetup | None = None, *, startup_timeout_s: float = 5.0, limits: BrokerLimits | None = None):
+        """``limits`` applies to the default (``setup=None``) broker only; ``None``: mosquitto's defaults."""
         self._binary = find_mosquitto()
         self._tmp = None
         if setup is None:
@@ -394,7 +496,7 @@ class MosquittoBroker:
             d = Path(self._tmp.name)
             port = free_port()
             conf = d / "mosquitto.conf"
-            conf.write_text(_conf_text(port, "127.0.0.1", False, None, None, None, ("error", "warning")))
+            conf.write_text(_conf_text(port, "127.0.0.1", False, None, None, None, ("error", "warning"), limits))
             setup = BrokerSetup(d, conf, port)
         self.setup = setup
         self.startup_timeout_s = startup_timeout_s

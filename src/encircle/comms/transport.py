@@ -254,6 +254,7 @@ class MqttTransport:
         impairment=None,
         keepalive_s: int = 2,
         on_raw: Callable[[float, str, bytes], None] | None = None,
+        on_link_event: Callable[[float, str, str], None] | None = None,
     ):
         from paho.mqtt.packettypes import PacketTypes
         from paho.mqtt.properties import Properties
@@ -284,6 +285,7 @@ class MqttTransport:
             keepalive_s=keepalive_s,
             on_message=self._on_message,
             will=will_arg,
+            on_link_event=on_link_event,
         )
         self.received = 0
 
@@ -301,6 +303,11 @@ class MqttTransport:
     def connected(self) -> bool:
         return self.client.connected.is_set()
 
+    @property
+    def degraded(self) -> bool:
+        """The client saw its session taken over or a reconnect storm in the last 10 s (``MqttClient``)."""
+        return self.client.degraded()
+
     def subscribe(self, topic_filter: str, qos: int = 0) -> None:
         self.client.subscribe(topic_filter, qos)
 
@@ -310,7 +317,7 @@ class MqttTransport:
             return
         props = self._Properties(self._PacketTypes.PUBLISH)
         props.MessageExpiryInterval = int(expiry_s)
-        self.client.paho.publish(topic, payload, qos=qos, retain=retain, properties=props)
+        self.client.publish(topic, payload, qos=qos, retain=retain, properties=props)
 
     def _on_message(self, topic: str, payload: bytes) -> None:  # paho's thread
         now = time.time()
@@ -404,8 +411,10 @@ class _Entry:
 class NeighbourTable:
     """Newest accepted state per neighbour; see the module docstring.
 
-    ``update`` keeps a state only when it is newer (sequence number, then validity time) than the one
-    held. ``view(now)`` ages every entry against ``now`` (the time the control law is evaluated for),
+    ``update`` keeps a state only when it is newer than the one held: a later validity time (the
+    sender's timestamp), or the same time with a higher sequence number. The sequence number is not the
+    order: ``comms.validate.MessageValidator`` has already rejected replays, duplicates and implausible
+    sequence jumps, and a sender that restarts (sequence numbers from 0 again) is newer by its time at once. ``view(now)`` ages every entry against ``now`` (the time the control law is evaluated for),
     extrapolates ``p + v * age`` and flags freshness; a change of freshness appends
     ``(now, neighbour, "left" | "rejoined", age)`` to ``events`` (and calls ``on_event``).
     """
@@ -430,7 +439,7 @@ class NeighbourTable:
         e = self._e.get(int(sender))
         if e is None:
             return False
-        if (seq, t_valid) <= (e.seq, e.t_valid) and not (t_valid > e.t_valid + 1.0):
+        if (float(t_valid), int(seq)) <= (e.t_valid, e.seq):
             self.older_ignored += 1
             return False
         e.seq, e.t_valid, e.t_recv, e.mode = int(seq), float(t_valid), float(t_valid if t_recv is None else t_recv), int(mode)

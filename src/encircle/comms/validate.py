@@ -16,10 +16,28 @@ rejections per reason. Checks, in order:
    (``sender_mismatch``);
 5. freshness, from the message's own timestamp: not later than now + clock_skew_s (``future``), not
    older than max_age_s (``stale``);
-6. order: the sequence number must be newer than the last one accepted from that (sender, type)
-   (``replay``: replays, QoS 1 re-deliveries, duplicates from overlapping subscriptions). A sender that
-   restarts and counts from 0 again is accepted once its timestamp is more than ``max_age_s`` after the
-   last accepted one (any replay from its previous run would be stale by then).
+6. sequence, per (sender, type), a sliding anti-replay window (``SequenceWindow``) tied to the
+   message's timestamp and the receiver's clock:
+
+   * a sequence number already accepted in the window (the ``seq_window`` numbers up to the highest
+     one accepted) is a ``replay`` (replays, QoS 1 re-deliveries, duplicates from overlapping
+     subscriptions), and so is one below the window; an unseen number inside the window (a late
+     message) is accepted: who needs the newest orders by timestamp (``NeighbourTable``);
+   * a number not above the highest with a timestamp more than ``restart_gap_s`` (0.5 s, more than the
+     tolerated clock lead, so no one can fake it while the sender is talking) after the newest accepted
+     one is a sender that restarted and counts from 0 again: accepted at once (``resets``);
+   * a number above the highest must not jump further than the elapsed time allows:
+     ``seq - highest <= seq_burst + max_seq_rate_hz * elapsed``, ``elapsed`` the message's timestamp
+     minus the highest one's, but at most the receiver's own clock since it accepted that one plus
+     ``seq_margin_s``; a bigger jump is rejected (``seq_jump``) and does not move the window, so one
+     message with sequence 0xFFFFFFF5 cannot make the sender's next genuine messages look like replays;
+   * a sender whose counter really jumped (restart with a counter that starts anywhere) is followed
+     again after ``resync_after`` (3) consecutive rejected messages that agree with each other (each a
+     plausible step from the one before, timestamps increasing and newer than the newest accepted):
+     the window moves to them (``resyncs``).
+
+   A last will (STATUS OFFLINE with the reserved sequence number ``MAX_SEQ``) is outside the window:
+   the broker publishes the same will each time the client's connection is lost.
 """
 
 from __future__ import annotations
@@ -33,13 +51,16 @@ from enum import Enum
 
 from .messages import (
     GROUND_STATION_ID,
+    MAX_SEQ,
     AddressKind,
     CommandKind,
     CommandMessage,
     DecodeError,
+    LinkStatus,
     Message,
     MsgType,
     StateMessage,
+    StatusMessage,
     TargetEstimateMessage,
     decode,
     peek_type,
@@ -58,6 +79,7 @@ class Reason(str, Enum):
     FUTURE = "future"
     STALE = "stale"
     REPLAY = "replay"
+    SEQ_JUMP = "seq_jump"
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +96,97 @@ class ValidationResult:
         return self.ok
 
 
+class SequenceWindow:
+    """Anti-replay window of one (sender, type); see the module docstring (check 6).
+
+    ``check(seq, ts, now)`` returns ``None`` (accepted, window updated) or the rejection ``Reason``.
+    """
+
+    __slots__ = (
+        "rate",
+        "burst",
+        "margin",
+        "width",
+        "resync_after",
+        "restart_gap",
+        "hi",
+        "hi_ts",
+        "hi_rx",
+        "seen",
+        "cand",
+        "resets",
+        "resyncs",
+    )
+
+    def __init__(
+        self,
+        rate_hz: float,
+        burst: int = 4,
+        margin_s: float = 0.1,
+        width: int = 256,
+        resync_after: int = 3,
+        restart_gap_s: float = 0.5,
+    ):
+        self.rate, self.burst, self.margin = float(rate_hz), int(burst), float(margin_s)
+        self.width, self.resync_after, self.restart_gap = int(width), int(resync_after), float(restart_gap_s)
+        self.hi = -1  # highest accepted sequence number
+        self.hi_ts = -math.inf  # its timestamp (sender clock)
+        self.hi_rx = -math.inf  # receiver clock when it was accepted
+        self.seen: set[int] = set()  # accepted numbers in (hi - width, hi]
+        self.cand: tuple[int, float, float, int] | None = None  # rejected jump track: seq, ts, rx, length
+        self.resets = 0
+        self.resyncs = 0
+
+    def allowance(self, ts: float, now: float, ts_from: float, rx_from: float) -> float:
+        elapsed = max(0.0, min(ts - ts_from, now - rx_from + self.margin))
+        return self.burst + self.rate * elapsed
+
+    def _restart(self, seq: int, ts: float, now: float) -> None:
+        self.hi, self.hi_ts, self.hi_rx = seq, ts, now
+        self.seen = {seq}
+        self.cand = None
+
+    def check(self, seq: int, ts: float, now: float) -> Reason | None:
+        if self.hi < 0:
+            self._restart(seq, ts, now)
+            return None
+        if seq > self.hi:
+            if seq - self.hi <= self.allowance(ts, now, self.hi_ts, self.hi_rx):
+                self.seen.add(seq)
+                if len(self.seen) > 2 * self.width:
+                    self.seen = {s for s in self.seen if s > seq - self.width}
+                self.hi, self.hi_ts, self.hi_rx = seq, max(ts, self.hi_ts), now
+                self.cand = None
+                return None
+            return self._candidate(seq, ts, now, Reason.SEQ_JUMP)
+        if ts > self.hi_ts + self.restart_gap:  # a lower number, much later: the sender counts from 0 again
+            self._restart(seq, ts, now)
+            self.resets += 1
+            return None
+        if seq in self.seen:
+            return Reason.REPLAY
+        if seq > self.hi - self.width:  # unseen, inside the window: a late message
+            self.seen.add(seq)
+            return None
+        return self._candidate(seq, ts, now, Reason.REPLAY)
+
+    def _candidate(self, seq: int, ts: float, now: float, reason: Reason) -> Reason | None:
+        """A rejected message; ``resync_after`` consistent ones in a row move the window to them."""
+        c = self.cand
+        if not ts > self.hi_ts:
+            return reason
+        if c is not None and seq > c[0] and ts > c[1] and seq - c[0] <= self.allowance(ts, now, c[1], c[2]):
+            n = c[3] + 1
+        else:
+            n = 1
+        if n >= self.resync_after:
+            self._restart(seq, ts, now)
+            self.resyncs += 1
+            return None
+        self.cand = (seq, ts, now, n)
+        return reason
+
+
 class MessageValidator:
     """Validates received messages for one receiver; see the module docstring for the checks.
 
@@ -83,7 +196,9 @@ class MessageValidator:
     lon_deg, h_m) with ``max_range_m``: the horizontal radius about the origin that states and target
     estimates must lie in (without an origin, only target estimates are range-checked, in NED);
     ``max_age_s`` (a number, or a mapping MsgType -> seconds, missing types use 1 s);
-    ``clock_skew_s`` the tolerated sender-clock lead; ``clock`` returns now in UNIX seconds.
+    ``clock_skew_s`` the tolerated sender-clock lead; ``clock`` returns now in UNIX seconds;
+    ``max_seq_rate_hz`` (a number, or a mapping MsgType -> Hz, missing types 100 Hz), ``seq_burst``,
+    ``seq_margin_s``, ``seq_window`` and ``resync_after``: the sequence window (check 6).
     """
 
     def __init__(
@@ -100,6 +215,11 @@ class MessageValidator:
         clock_skew_s: float = 0.25,
         clock: Callable[[], float] = time.time,
         max_id: int = 0xFFFE,
+        max_seq_rate_hz: float | Mapping[MsgType, float] = 100.0,
+        seq_burst: int = 4,
+        seq_margin_s: float = 0.1,
+        seq_window: int = 256,
+        resync_after: int = 3,
     ):
         self.swarm = swarm
         self.max_speed_mps = float(max_speed_mps)
@@ -115,10 +235,17 @@ class MessageValidator:
         self.clock_skew_s = float(clock_skew_s)
         self.clock = clock
         self.max_id = max_id
+        if isinstance(max_seq_rate_hz, Mapping):
+            self._seq_rate = {t: float(max_seq_rate_hz.get(t, 100.0)) for t in MsgType}
+        else:
+            self._seq_rate = {t: float(max_seq_rate_hz) for t in MsgType}
+        self._seq_args = (int(seq_burst), float(seq_margin_s), int(seq_window), int(resync_after))
         self.rejections: Counter[Reason] = Counter()
         self.accepted = 0
-        #: (msg_type, sender) -> (last accepted seq, its timestamp)
-        self._last: dict[tuple[MsgType, int], tuple[int, float]] = {}
+        #: (msg_type, sender) -> its sequence window
+        self._windows: dict[tuple[MsgType, int], SequenceWindow] = {}
+        #: (msg_type, sender) -> sequence jumps rejected (the senders a poisoning attempt came from)
+        self.seq_jumps: Counter[tuple[MsgType, int]] = Counter()
 
     # ---------------------------------------------------------------------------------------- API
 
@@ -134,8 +261,18 @@ class MessageValidator:
             return self._reject(Reason.MALFORMED, f"validator error: {type(exc).__name__}: {exc}")
 
     def reset_sender(self, msg_type: MsgType, sender: int) -> None:
-        """Forget the last sequence number of a sender (e.g. after an operator confirms a restart)."""
-        self._last.pop((msg_type, sender), None)
+        """Forget the sequence window of a sender (e.g. after its last will: it restarts from anywhere)."""
+        self._windows.pop((msg_type, sender), None)
+
+    @property
+    def resets(self) -> int:
+        """Senders followed through a counter restart (sequence numbers from 0 again)."""
+        return sum(w.resets for w in self._windows.values())
+
+    @property
+    def resyncs(self) -> int:
+        """Windows moved to a sender whose counter jumped (``resync_after`` consistent messages)."""
+        return sum(w.resyncs for w in self._windows.values())
 
     # ---------------------------------------------------------------------------------------- checks
 
@@ -187,13 +324,22 @@ class MessageValidator:
         if age > max_age:
             return self._reject(Reason.STALE, f"{age:.3f} s old (max {max_age} s)")
 
-        # order
+        # sequence window; a last will (STATUS OFFLINE with the reserved sequence number MAX_SEQ, made when
+        # the client connects and published by the broker whenever the connection is lost) is outside it
+        if isinstance(msg, StatusMessage) and msg.seq == MAX_SEQ and msg.link == LinkStatus.OFFLINE:
+            self.accepted += 1
+            return ValidationResult(msg)
         key = (msg.msg_type, msg.sender)
-        last = self._last.get(key)
-        if last is not None and msg.seq <= last[0]:
-            if not msg.timestamp > last[1] + max_age:
-                return self._reject(Reason.REPLAY, f"seq {msg.seq} not newer than {last[0]}")
-        self._last[key] = (msg.seq, msg.timestamp)
+        w = self._windows.get(key)
+        if w is None:
+            w = self._windows[key] = SequenceWindow(self._seq_rate[msg.msg_type], *self._seq_args)
+        hi = w.hi
+        why = w.check(msg.seq, msg.timestamp, now)
+        if why is Reason.SEQ_JUMP:
+            self.seq_jumps[key] += 1
+            return self._reject(why, f"seq {msg.seq} jumps {msg.seq - hi} past {hi}, more than the elapsed time allows")
+        if why is not None:
+            return self._reject(why, f"seq {msg.seq} already seen or older than the window (highest {hi})")
         self.accepted += 1
         return ValidationResult(msg)
 

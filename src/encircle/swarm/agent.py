@@ -267,6 +267,10 @@ class Agent:
                 MsgType.ACK: 10.0,
             },
             clock=self.clock,
+            max_seq_rate_hz={
+                MsgType.STATE: max(100.0, 4.0 / self.T),
+                MsgType.TARGET: max(100.0, 4.0 * max(1, len(m.targets)) / self.T),
+            },
         )
         self.seq_state, self.seq_status, self.seq_ack, self.seq_target = (SequenceCounter() for _ in range(4))
 
@@ -338,7 +342,8 @@ class Agent:
         if not force and now - self._last_status < self.opt.status_period_s:
             return
         self._last_status = now
-        msg = StatusMessage(self.i, self.seq_status.next(), now, LinkStatus.ONLINE, self.mode)
+        link = LinkStatus.DEGRADED if getattr(self.tr, "degraded", False) else LinkStatus.ONLINE  # takeover / storm
+        msg = StatusMessage(self.i, self.seq_status.next(), now, link, self.mode)
         self.tr.publish(status_topic(self.opt.swarm, self.i), encode(msg), qos=1, retain=True, expiry_s=self.opt.status_expiry_s)
 
     def set_mode(self, mode: Mode, reason: str) -> None:

@@ -8,7 +8,17 @@
   is heard again; a last will OFFLINE flags it at once);
 * publishes a heartbeat (STATUS from ``GS_HEARTBEAT_ID`` at 5 Hz) so that agents know it is alive;
 * sends commands (LOCK, LAND, RETURN, FORMATION; QoS 1) and waits for every addressed agent's ACK,
-  re-sending the same command id every ``retry_s`` (0.3 s) up to ``retries`` times.
+  re-sending the same command id every ``retry_s`` (0.3 s) up to ``retries`` times;
+* raises *alarms* (``alarms``, event ``alarm``, a line ``ALARM ...`` on stderr, and the live page):
+  ``session_takeover`` — an agent's last will arrived while the agent was talking (a message less than
+  ``takeover_alive_s`` = 0.5 s before it) and the agent is heard again within 2 s: the broker closed a
+  live connection because another client connected with the same client id (MQTT v5 *session taken
+  over*; mosquitto 2.0.11 sends no DISCONNECT 0x8E, the closed connection's will is what shows it) or
+  the connection was reset; ``reconnect_storm`` — 3 wills of one agent within 10 s; ``link_degraded`` —
+  an agent reports (STATUS DEGRADED) that its own client saw a takeover or a storm;
+  ``ground_station_link`` — the ground station's own client did; ``sequence_jump`` — messages of an
+  agent rejected for an implausible sequence jump (poisoning attempt, ``comms.validate``). An alarm of
+  one kind and agent is raised at most once every ``alarm_repeat_s`` (5 s); every occurrence is counted.
 """
 
 from __future__ import annotations
@@ -17,8 +27,9 @@ import itertools
 import json
 import math
 import os
+import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,7 +51,7 @@ from encircle.comms.messages import (
     encode,
 )
 from encircle.comms.topics import command_topic, parse_topic, status_topic, swarm_prefix
-from encircle.comms.validate import MessageValidator
+from encircle.comms.validate import MessageValidator, Reason
 from encircle.config.scenario import Scenario
 from encircle.geodesy import GeodeticOrigin
 from encircle.sim.mission import Mission, build_mission
@@ -61,6 +72,10 @@ class AgentMonitor:
     lost_at: float | None = None  # mission time
     states: int = 0
     rejected: Counter = field(default_factory=Counter)
+    last_state_ts: float = -math.inf  # sender timestamp of the newest state shown
+    last_status_ts: float = -math.inf
+    wills: deque = field(default_factory=lambda: deque(maxlen=16))  # clock times of its last wills
+    will_while_alive: float | None = None  # clock time of a will that came while it was talking
 
     def row(self, now: float) -> dict:
         return {
@@ -134,6 +149,9 @@ class GroundStation:
         retries: int = 5,
         retry_s: float = 0.3,
         mission: Mission | None = None,
+        takeover_alive_s: float = 0.5,
+        alarm_repeat_s: float = 5.0,
+        alarm_stream=None,
     ):
         self.scn = scn
         self.m = mission or build_mission(scn)
@@ -152,7 +170,17 @@ class GroundStation:
             origin=self._o,
             max_age_s={MsgType.STATE: 1.0, MsgType.TARGET: 1.0, MsgType.STATUS: 3600.0, MsgType.ACK: 10.0, MsgType.COMMAND: 10.0},
             clock=self.clock,
+            max_seq_rate_hz={
+                MsgType.STATE: max(100.0, 4.0 / scn.control.period_s),
+                MsgType.TARGET: max(100.0, 4.0 * max(1, len(self.m.targets)) / scn.control.period_s),
+            },
         )
+        self.takeover_alive_s, self.alarm_repeat_s = takeover_alive_s, alarm_repeat_s
+        self.alarm_stream = sys.stderr if alarm_stream is None else alarm_stream
+        self.alarms: list[dict] = []
+        self.alarm_counts: Counter[str] = Counter()
+        self._alarm_last: dict[tuple[str, int | None], float] = {}
+        self._own_link = (0, 0)  # (takeovers, short connections in a row) of the own client, last seen
         self.agents = {i: AgentMonitor(i, name) for i, name in enumerate(self.m.ids)}
         self.events: list[dict] = []
         self.pending: dict[int, PendingCommand] = {}
@@ -179,6 +207,45 @@ class GroundStation:
         if self.record is not None:
             self.record.event(now, ev)
 
+    def alarm(self, kind: str, agent: AgentMonitor | None = None, **kw) -> dict | None:
+        """Raise an alarm (at most once per ``alarm_repeat_s`` for one kind and agent; all are counted)."""
+        now = self.clock()
+        self.alarm_counts[kind] += 1
+        key = (kind, None if agent is None else agent.index)
+        if now - self._alarm_last.get(key, -math.inf) < self.alarm_repeat_s:
+            return None
+        self._alarm_last[key] = now
+        who = {} if agent is None else {"agent": agent.name, "id": agent.index}
+        a = {"t": self.mission_time(now), "wall": now, "kind": kind, **who, **kw}
+        self.alarms.append(a)
+        self._event("alarm", **{k: v for k, v in a.items() if k not in ("t", "wall")})
+        where = f" {agent.name} (id {agent.index})" if agent is not None else ""
+        detail = " ".join(f"{k}={v}" for k, v in kw.items())
+        try:
+            print(f"ALARM {kind}{where}: {detail}", file=self.alarm_stream, flush=True)
+        except (OSError, ValueError):
+            pass
+        return a
+
+    def _on_will(self, a: AgentMonitor) -> None:
+        now = self.clock()
+        a.wills.append(now)
+        if now - a.last_msg <= self.takeover_alive_s:
+            a.will_while_alive = now
+        recent = [w for w in a.wills if now - w <= 10.0]
+        if len(recent) >= 3:
+            self.alarm("reconnect_storm", a, wills_10s=len(recent))
+
+    def _check_own_link(self) -> None:
+        c = getattr(self.tr, "client", None)
+        if c is None:
+            return
+        state = (int(getattr(c, "takeovers", 0)), int(getattr(c, "short_in_row", 0)))
+        if state != self._own_link:
+            if state[0] > self._own_link[0] or state[1] >= 2:
+                self.alarm("ground_station_link", takeovers=state[0], short_connections_in_row=state[1])
+            self._own_link = state
+
     def start(self, t0: float) -> None:
         self.t0 = float(t0)
         now = self.clock()
@@ -202,6 +269,8 @@ class GroundStation:
             if res.reason is not None:  # not res.ok
                 if sender in self.agents:
                     self.agents[sender].rejected[res.reason.value] += 1
+                    if res.reason == Reason.SEQ_JUMP:
+                        self.alarm("sequence_jump", self.agents[sender], detail=res.detail)
                 continue
             msg = res.message
             assert msg is not None  # a result without a reason carries its message
@@ -211,20 +280,30 @@ class GroundStation:
             if a is None:
                 continue
             if isinstance(msg, StateMessage):
-                a.pos = np.array(msg.position_ned(self._o))
-                a.vel = np.array(msg.velocity_ned())
-                a.last_state_seq = msg.seq
+                if msg.timestamp > a.last_state_ts:  # the newest by its time (a late one is not shown)
+                    a.last_state_ts = msg.timestamp
+                    a.pos = np.array(msg.position_ned(self._o))
+                    a.vel = np.array(msg.velocity_ned())
+                    a.last_state_seq = msg.seq
+                    a.mode = msg.mode.name
                 a.states += 1
-                a.mode = msg.mode.name
                 self._heard(a, t_recv)
             elif isinstance(msg, StatusMessage):
-                a.link, a.mode = msg.link.name, msg.mode.name
                 if msg.link == LinkStatus.OFFLINE:
+                    a.link, a.mode = msg.link.name, msg.mode.name
                     self.validator.reset_sender(MsgType.STATUS, msg.sender)
                     self._event("will", agent=a.name, id=a.index)
+                    self._on_will(a)
                     self._flag_lost(a, "last will")
-                elif self.clock() - msg.timestamp < 2.0:
-                    self._heard(a, t_recv)
+                elif msg.timestamp >= a.last_status_ts:
+                    a.last_status_ts = msg.timestamp
+                    a.link, a.mode = msg.link.name, msg.mode.name
+                    if msg.link == LinkStatus.DEGRADED:
+                        self.alarm(
+                            "link_degraded", a, detail="the agent's client saw its session taken over or a reconnect storm"
+                        )
+                    if self.clock() - msg.timestamp < 2.0:
+                        self._heard(a, t_recv)
             elif isinstance(msg, TargetEstimateMessage):
                 self.estimates[(msg.source_id, msg.target_id)] = (t_recv, msg)
                 self._heard(a, t_recv)
@@ -246,6 +325,16 @@ class GroundStation:
         return n
 
     def _heard(self, a: AgentMonitor, t: float) -> None:
+        w = a.will_while_alive
+        if w is not None:
+            a.will_while_alive = None
+            if t - w <= 2.0:
+                self.alarm(
+                    "session_takeover",
+                    a,
+                    detail=f"its connection was closed while it was talking and it was back {max(0.0, t - w):.2f} s later "
+                    "(another client with its id, or a reset connection)",
+                )
         a.last_msg = max(a.last_msg, t)
         if a.lost:
             a.lost = False
@@ -268,6 +357,7 @@ class GroundStation:
 
     def step(self) -> None:
         self.process()
+        self._check_own_link()
         now = self.clock()
         if self.heartbeat_enabled and now - self._last_hb >= self.heartbeat_period:
             self._last_hb = now
@@ -343,6 +433,8 @@ class GroundStation:
             "accepted": self.validator.accepted,
             "rejected": {r.value: n for r, n in self.validator.rejections.items()},
             "agents": self.monitor(),
+            "alarms": self.alarms,
+            "alarm_counts": dict(self.alarm_counts),
             "events": self.events,
             "commands": {
                 cid: {

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from encircle.comms.broker import AgentSpec, BrokerSetup, MosquittoBroker, Role, generate_swarm_config
+from encircle.comms.broker import AgentSpec, BrokerSetup, MosquittoBroker, Role, generate_swarm_config, private_runtime_dir
 from encircle.comms.transport import InProcessBus
 from encircle.config.scenario import Scenario
 from encircle.procs import Children, Guardian, child_popen_kwargs
@@ -302,7 +302,11 @@ class _SwarmSession:
             AgentSpec(i, Role.HUNTER if m.hunter[i] else Role.RECON, int(m.group_of[i]) if m.group_of[i] >= 0 else None)
             for i in range(m.n)
         ]
-        self.setup = generate_swarm_config(run / "broker", cfg.swarm, specs, secure=cfg.secure, tls=cfg.tls)
+        # clear-text secrets (passwords, TLS key) live in a private 0700 runtime folder, removed in stop()
+        self.secrets = private_runtime_dir()
+        self.setup = generate_swarm_config(
+            run / "broker", cfg.swarm, specs, secure=cfg.secure, tls=cfg.tls, secrets_dir=self.secrets
+        )
         self.broker = MosquittoBroker(self.setup)
         self.children = Children(clock=self.mission_time, guardian=self.guardian)
         self.names = ["ground"] + [f"agent-{i}" for i in range(m.n)]
@@ -335,7 +339,7 @@ class _SwarmSession:
             str(self.run / "start.json"),
         ]
         if cfg.secure:
-            args += ["--credentials", str(setup.directory / "credentials.json")]
+            args += ["--credentials", str(setup.credentials_path)]
         if cfg.tls:
             args += ["--ca-cert", str(setup.ca_cert)]
         return args + (["--lockstep"] if cfg.lockstep else [])
@@ -464,6 +468,7 @@ class _SwarmSession:
         """Every child: the ground station and the agents first, then the broker (SIGTERM, then SIGKILL)."""
         self.children.stop_all(order=("agent", "ground"))
         self.broker.close()
+        shutil.rmtree(self.secrets, ignore_errors=True)
 
     def ground_summary(self) -> dict:
         """The ground station's counters: its last summary (written every second and at its end)."""

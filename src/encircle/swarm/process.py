@@ -105,10 +105,23 @@ def agent_main(
     imp = LinkImpairment(loss, delay_s, jitter_s, seed=fault_seed * 100_003 + index + 1)
     will_msg = StatusMessage(index, 0xFFFFFFFF, time.time(), LinkStatus.OFFLINE, Mode.EMERGENCY)
     will = (status_topic(opt.swarm, index), encode(will_msg), 1, True, opt.will_expiry_s)
+    holder: list[Agent] = []
+
+    def link_event(t: float, what: str, detail: str) -> None:  # paho's thread: connection lost / back
+        if holder:
+            holder[0]._event(f"link_{what}", detail=detail)
+
     tr, _ = connect_transport(
-        agent_username(index), broker, credentials, ca_cert, will=will, impairment=imp if imp.active else None
+        agent_username(index),
+        broker,
+        credentials,
+        ca_cert,
+        will=will,
+        impairment=imp if imp.active else None,
+        on_link_event=link_event,
     )
     agent = Agent(scn, index, tr, opt)
+    holder.append(agent)
     stop = stop_flag()
     tr.start()
     try:

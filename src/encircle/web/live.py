@@ -6,7 +6,9 @@ from the page through ``GroundStation.send`` (acks and retries as for any comman
 snapshot every ``1 / rate_hz``. Slots and tracking errors are the ground station's own reckoning with the
 simulator's definitions (``SlotBook`` on the scenario's target trajectories = the true target positions of
 a simulated mission, and the received agent states); a FORMATION command acknowledged by a group replaces
-that group's formation in this reckoning as it does on board.
+that group's formation in this reckoning as it does on board. Every snapshot carries the ground station's
+latest alarms (``GroundStation.alarm``: session takeover, reconnect storm, sequence jump), which the page
+shows in a red banner.
 """
 
 from __future__ import annotations
@@ -227,8 +229,24 @@ class LiveWeb:
             "dmin": f(dmin),
             "groups": groups,
             "commands": self._commands(now),
+            "alarms": self._alarms(now),
             "clients": self.server.n_clients,
         }
+
+    def _alarms(self, now: float) -> list[dict]:
+        """The ground station's alarms (session takeover, reconnect storm, sequence jump ...), newest last."""
+        out = []
+        for a in list(getattr(self.gs, "alarms", []))[-8:]:
+            out.append(
+                {
+                    "kind": a["kind"],
+                    "agent": a.get("agent"),
+                    "t": f(a["t"]) if a.get("t") is not None else None,
+                    "age_s": f(now - a["wall"], 1),
+                    "detail": str(a.get("detail", "")),
+                }
+            )
+        return out
 
     def _commands(self, now: float) -> list[dict]:
         out = []

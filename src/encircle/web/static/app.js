@@ -294,6 +294,24 @@
       (s.dmin !== null ? "  ·  min pair " + fmt(s.dmin, 2) + " m" : "");
   }
 
+  // ------------------------------------------------------------------ alarms (ground station: takeover, storm, sequence jump)
+  function updateAlarms(s) {
+    const box = $("alarms");
+    const list = s.alarms || [];
+    const sig = list.map((a) => a.kind + a.agent + a.t).join("|");
+    if (box.dataset.sig === sig) return;
+    box.dataset.sig = sig;
+    box.innerHTML = "";
+    for (const a of list.slice().reverse()) {
+      const d = document.createElement("div");
+      d.dataset.kind = a.kind;
+      d.textContent = "ALARM " + a.kind.replace(/_/g, " ") + (a.agent ? " · " + a.agent : "") +
+        (a.t !== null ? " · t = " + fmt(a.t, 2) + " s" : "") + (a.detail ? " · " + a.detail : "");
+      box.appendChild(d);
+    }
+    box.hidden = list.length === 0;
+  }
+
   // ------------------------------------------------------------------ map
   function canvasFit(cv) {
     const r = cv.getBoundingClientRect();
@@ -574,7 +592,7 @@
       seq: s.seq, t: s.t, source: m.source, drawn_at: performance.now(), frame_ms: ms, replay: s.replay || null,
       agents: s.agents.map((a) => ({ id: m.ids[a.i], i: a.i, n: a.n, e: a.e, alt: a.alt, state: a.state, mode: a.mode,
         link_age: a.link_age, err: a.err })),
-      commands: s.commands || [], dmin: s.dmin,
+      commands: s.commands || [], dmin: s.dmin, alarms: s.alarms || [],
       view: { cn: S.view.cn, ce: S.view.ce, px_per_m: S.view.s },  // screen x = W/2 + (e - ce) s, y = H/2 - (n - cn) s
     };
   }
@@ -590,6 +608,7 @@
     drawPlots();
     const now = performance.now();
     if (now >= S.tableDue) { updateTable(s); S.tableDue = now + 100; S.tablePending = false; } else S.tablePending = true;
+    updateAlarms(s);
     $("clock").textContent = "t = " + (s.t === null ? "waiting for start" : fmt(s.t, 2) + " s");
     if (s.replay) {
       const pl = $("play");
