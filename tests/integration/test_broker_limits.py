@@ -97,7 +97,9 @@ def largest_command() -> bytes:
     """A FORMATION command whose payload is as long as the format allows (within 4 bytes)."""
     for n in range(400, 0, -1):
         try:
-            return encode(CommandMessage(1, 0, time.time(), CommandKind.FORMATION, formation=FormationSpec("c", {"r": (1.0,) * n})))
+            return encode(
+                CommandMessage(1, 0, time.time(), CommandKind.FORMATION, formation=FormationSpec("c", {"r": (1.0,) * n}))
+            )
         except ValueError:
             continue
     raise AssertionError("no formation fits")
@@ -317,7 +319,12 @@ def test_swarm_mission_unchanged_under_oversize_and_poisoning_attacks(tmp_path):
 
     scn = load_scenario(
         "paper-encircle-5v1",
-        {"duration_s": 10.0, "vehicle.model": "point_mass", "noise.position_sigma_m": [0.0, 0.0], "noise.velocity_sigma_mps": 0.0},
+        {
+            "duration_s": 10.0,
+            "vehicle.model": "point_mass",
+            "noise.position_sigma_m": [0.0, 0.0],
+            "noise.velocity_sigma_mps": 0.0,
+        },
     )
     ms = compute_metrics(simulate(scn))
     report: dict = {}

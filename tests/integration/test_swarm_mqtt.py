@@ -188,9 +188,20 @@ def test_broker_outage(tmp_path):
 
 
 def test_secure_tls_commands(tmp_path):
-    """TLS + credentials + ACL: heartbeats reach the agents (no failsafe), commands are acknowledged."""
+    """TLS + credentials + ACL: heartbeats reach the agents (no failsafe), commands are acknowledged.
+    No clear-text secret (a password, the TLS private key) is left anywhere under OUT/, and the private
+    runtime folder that held them is gone."""
     scn = scenario(6.0)
     out = tmp_path / "tls"
+    seen: dict = {}
+
+    def capture(setup, t0):
+        seen["passwords"] = list(setup.credentials.values())
+        seen["secrets_dir"] = setup.secrets_dir
+        seen["mode"] = setup.secrets_dir.stat().st_mode & 0o777
+        key = (setup.secrets_dir / "server.key").read_text()
+        seen["key"] = "".join(line for line in key.splitlines() if "-----" not in line)
+
     m = run_swarm(
         SwarmRun(
             scn,
@@ -199,8 +210,17 @@ def test_secure_tls_commands(tmp_path):
             tls=True,
             commands=["2:lock:all:target=0", "3:formation:group=0:name=circle,radius_m=3.5"],
             plots=False,
+            on_start=capture,
         )
     )
+    assert len(seen["passwords"]) == 6 and seen["mode"] == 0o700 and not seen["secrets_dir"].exists()
+    assert not seen["secrets_dir"].is_relative_to(out)
+    files = [p for p in out.rglob("*") if p.is_file()]
+    assert (out / "swarm" / "broker" / "passwd").exists() and len(files) > 10
+    for p in files:
+        data = p.read_bytes()
+        for secret in [*seen["passwords"], seen["key"][:40], "PRIVATE KEY"]:
+            assert secret.encode() not in data, f"{p} holds a secret"
     cmds = m["swarm"]["ground_station"]["commands"]
     assert len(cmds) == 2 and all(c["latency_s"] is not None and len(c["acks"]) == 5 for c in cmds.values()), cmds
     for s in agent_logs(out).values():

@@ -63,30 +63,35 @@ def _have_playwright() -> bool:
 pytestmark = [pytest.mark.broker, pytest.mark.skipif(not _have_mosquitto(), reason=INSTALL_HINT)]
 
 
-@pytest.mark.timeout(60)
-def test_two_clients_with_one_id_back_off():
-    """Two of our clients with the same client id: without backoff they kick each other off every
-    ~0.1-0.2 s (the issue saw ~0.1 s); with it the storm is flagged and slows to a handful of takeovers."""
+def _storm(seconds: float, **kw) -> tuple[int, int, bool, list[str]]:
+    """Two of our clients with one client id for ``seconds``: (connections lost, takeovers in the broker
+    log, storm flagged, link event kinds)."""
     with MosquittoBroker() as broker:
-        a = MqttClient("same", broker.host, broker.port)
-        b = MqttClient("same", broker.host, broker.port)
+        a = MqttClient("same", broker.host, broker.port, **kw)
+        b = MqttClient("same", broker.host, broker.port, **kw)
         a.start()
         assert a.wait_connected(5)
-        t0 = time.monotonic()
         b.start()
-        time.sleep(6.0)
-        lost = a.lost + b.lost
-        storm = a.storm or b.storm
+        time.sleep(seconds)
+        lost, storm = a.lost + b.lost, a.storm or b.storm
         a.stop()
         b.stop()
-        log = broker.log_tail(20000)
-    taken = log.count("already connected, closing old connection")
-    assert storm
-    assert 3 <= lost <= 14, lost  # no backoff: ~40 in 6 s at the 0.1 s minimum
-    assert abs(taken - lost) <= 2, (taken, lost)
-    events = [e[1] for e in list(a.link_events) + list(b.link_events)]
-    assert "lost" in events and "connected" in events
-    print(f"\ntwo clients, one id, {time.monotonic() - t0:.1f} s: {lost} takeovers (broker log: {taken}), storm flagged")
+        taken = broker.log_tail(50000).count("already connected, closing old connection")
+    return lost, taken, storm, [e[1] for e in list(a.link_events) + list(b.link_events)]
+
+
+@pytest.mark.timeout(60)
+def test_two_clients_with_one_id_back_off():
+    """Two clients with the same client id kick each other off every ~0.1-0.2 s without the storm
+    backoff (measured here, the control); with it the storm is flagged and slows to a few takeovers."""
+    lost_no, taken_no, _, _ = _storm(5.0, storm_backoff_s=0.1, storm_max_backoff_s=0.1)
+    lost, taken, storm, events = _storm(5.0)
+    assert storm and "lost" in events and "connected" in events
+    assert abs(taken - lost) <= 2 and abs(taken_no - lost_no) <= 2, (taken, lost, taken_no, lost_no)
+    assert lost >= 3 and lost * 2 < lost_no, (lost, lost_no)
+    print(
+        f"\ntwo clients, one id, 5 s: {lost} takeovers with the storm backoff, {lost_no} without (broker log: {taken} / {taken_no})"
+    )
 
 
 def _will(index: int) -> tuple:
@@ -139,14 +144,18 @@ def test_takeover_raises_an_alarm_within_1_s(tmp_path):
         stop = threading.Event()
         threads = [threading.Thread(target=a.run_free, kwargs={"stop": stop.is_set}, daemon=True) for a in agents]
         threads.append(
-            threading.Thread(target=gs.run, args=(t0 + scn.duration_s,), kwargs={"stop": stop.is_set, "hook": live.tick}, daemon=True)
+            threading.Thread(
+                target=gs.run, args=(t0 + scn.duration_s,), kwargs={"stop": stop.is_set, "hook": live.tick}, daemon=True
+            )
         )
         for th in threads:
             th.start()
         try:
             time.sleep(max(0.0, t0 + 4.0 - time.time()))
             # an insider with agent 2's credentials connects once: mosquitto closes agent 2's session
-            intruder = MqttClient(agent_username(2), broker.host, broker.port, username=agent_username(2), password=cred["agent-2"])
+            intruder = MqttClient(
+                agent_username(2), broker.host, broker.port, username=agent_username(2), password=cred["agent-2"]
+            )
             intruder.paho.reconnect_delay_set(60, 60)  # connects once, does not fight back
             t_take = time.time()
             intruder.start()

@@ -365,6 +365,10 @@ def _print(m: dict, out_dir: Path) -> None:
     sw = m.get("swarm", {})
     if sw.get("lost_agents"):
         typer.echo(f"lost agents: {', '.join(sw['lost_agents'])}")
+    for a in (sw.get("ground_station") or {}).get("alarms") or []:  # session takeover, storm, sequence jump
+        t = "" if a.get("t") is None else f" at t = {a['t']:.2f} s"
+        who = f" {a['agent']}" if a.get("agent") else ""
+        typer.echo(f"ALARM {a['kind']}{who}{t}: {a.get('detail', '')}".rstrip(": "), err=True)
 
 
 def register(app: typer.Typer) -> None:

@@ -473,7 +473,7 @@ class _SwarmSession:
     def ground_summary(self) -> dict:
         """The ground station's counters: its last summary (written every second and at its end)."""
         p = self.run / "ground.json"
-        keys = ("messages", "accepted", "rejected", "agents", "commands")
+        keys = ("messages", "accepted", "rejected", "agents", "commands", "alarms")
         try:
             gsum = json.loads(p.read_text())
         except (OSError, ValueError):
