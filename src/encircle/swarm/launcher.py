@@ -303,7 +303,10 @@ class _SwarmSession:
             for i in range(m.n)
         ]
         # clear-text secrets (passwords, TLS key) live in a private 0700 runtime folder, removed in stop()
+        # (or by the guardian, should this process be killed)
         self.secrets = private_runtime_dir()
+        (self.secrets / SCRATCH).write_text("secrets of one encircle swarm run\n")
+        self.guardian.folder(self.secrets)
         self.setup = generate_swarm_config(
             run / "broker", cfg.swarm, specs, secure=cfg.secure, tls=cfg.tls, secrets_dir=self.secrets
         )
