@@ -233,6 +233,7 @@ class TargetTracker:
 
     def __init__(self, config: TargetFilterConfig | None = None):
         self.config = config or TargetFilterConfig()
+        self._gate = self.config.gate_threshold  # chi2.ppf once, not per measurement
         self.tracks: dict[Hashable, _Track] = {}
         self._buffer: list = []
         self._seq = itertools.count()
@@ -267,7 +268,7 @@ class TargetTracker:
                 self.lost.append((tid, float(t_now)))
 
     def _associate(self, m: Measurement) -> Hashable | None:
-        best, best_d2 = None, self.config.gate_threshold
+        best, best_d2 = None, self._gate
         for tid, tr in self.tracks.items():
             if m.t < tr.kf.t:
                 continue
@@ -297,7 +298,7 @@ class TargetTracker:
             self.stale_by_target[tid] += 1
             self.stale_by_source[m.source_id] += 1
             return
-        accepted, _ = tr.kf.update(m.t, m.position, m.cov, gate=cfg.gate_threshold)
+        accepted, _ = tr.kf.update(m.t, m.position, m.cov, gate=self._gate)
         if accepted:
             self._hit(tr, m)
             return

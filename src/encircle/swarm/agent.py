@@ -42,6 +42,12 @@ The ground station's heartbeat is a STATUS from the reserved id ``GS_HEARTBEAT_I
 Targets: by default (``targets="oracle"``) every agent evaluates the scenario's target trajectory, as the
 core simulator does (true target states); ``targets="messages"`` uses the newest TARGET estimate received
 from the reconnaissance agents (extrapolated by its velocity), which publish the true target states.
+``targets="fused"`` is the paper's loop with no truth in any agent (:mod:`encircle.swarm.recon`): a
+reconnaissance agent detects and localizes the targets onboard from its frame source and publishes its
+own estimates with their covariance; every agent fuses the estimates it receives
+(:class:`~encircle.perception.fusion.TrackFuser`) and its mission's target trajectories are those fused
+estimates (:class:`~encircle.swarm.recon.EstimatedTrajectory`); the truth exists only inside the
+synthetic frame source, guarded (a read from anywhere else raises ``TruthAccessError``).
 """
 
 from __future__ import annotations
@@ -49,8 +55,10 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from collections import deque
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -75,7 +83,7 @@ from encircle.comms.messages import (
 from encircle.comms.topics import ack_topic, command_topic, state_topic, status_topic, target_topic
 from encircle.comms.transport import NeighbourTable, NeighbourView, renormalize_weights
 from encircle.comms.validate import MessageValidator
-from encircle.config.scenario import Scenario
+from encircle.config.scenario import ReconFollow, Scenario
 from encircle.control.law import (
     Command,
     ConsensusEdges,
@@ -95,6 +103,10 @@ from encircle.geodesy import DEFAULT_ORIGIN, GeodeticOrigin
 from encircle.sim.law_setup import BASELINE_FORMATION_METHODS, build_control_law
 from encircle.sim.mission import Mission, build_mission, formation_offsets
 from encircle.sim.slots import SlotBook
+
+if TYPE_CHECKING:
+    from encircle.perception.fusion import TrackFuser
+    from encircle.swarm.recon import ReconPerception, ReconWorker
 
 #: Reserved sender id of the ground station's heartbeat (a STATUS on status/65534).
 GS_HEARTBEAT_ID = MAX_AGENT_ID
@@ -119,7 +131,18 @@ class AgentOptions:
     resend_s: float = 0.2  # lockstep: re-send the own state while waiting this long
     lockstep_timeout_s: float = 20.0
     avoid_scope: str = "swarm"  # swarm: every other agent's topic; group: group members + consensus in-neighbours
-    targets: str = "oracle"  # oracle | messages
+    targets: str = "auto"  # auto (fused with a perception section, else oracle) | oracle | messages | fused (swarm/recon.py)
+    frames: str = "synthetic"  # fused recon: synthetic | video | camera (perception/frames.py)
+    frames_video: str | None = None  # video source: a video file ...
+    frames_folder: str | None = None  # ... or an image folder
+    frames_telemetry: str | None = None  # video source: telemetry CSV
+    frames_camera_file: str | None = None  # video source: camera YAML
+    camera: str | None = None  # camera source: device index, file, RTSP URL or GStreamer pipeline
+    detector: str | None = None  # fused recon: camera_model | yolo (default: the scenario's perception.detector)
+    yolo_model: str | None = None
+    recon_thread: bool = False  # fused recon: perception in its own thread (processes); False: inline each period
+    target_lost_s: float = 1.0  # fused: no estimate of the own target this long -> lost (hold at the last estimate)
+    target_loss: float = 0.0  # fault injection: share of received TARGET messages dropped (seeded per agent)
     status_period_s: float = 1.0
     status_expiry_s: int = 10
     will_expiry_s: int = 60
@@ -211,6 +234,10 @@ class Agent:
     ):
         self.scn = scn
         self.opt = options or AgentOptions()
+        if self.opt.targets == "auto":
+            self.opt = replace(self.opt, targets="fused" if scn.perception is not None else "oracle")
+        if self.opt.targets not in ("oracle", "messages", "fused"):
+            raise ValueError(f"targets {self.opt.targets!r}: auto | oracle | messages | fused")
         self.m = mission or build_mission(scn)
         m = self.m
         self.i = i = int(index)
@@ -228,6 +255,10 @@ class Agent:
         self.T = scn.control.period_s
         self.K = int(round(scn.duration_s / self.T))
         self.law = build_control_law(scn, m)
+        self.fuser: TrackFuser | None = None
+        self.recon: ReconPerception | None = None
+        if self.opt.targets == "fused":
+            self.m = m = self._fused_mission(scn, mission)
         self._own_id = np.array([i], dtype=np.intp)
         if vehicle is None:
             rng = np.random.default_rng(scn.seed + self.opt.seed_offset * (i + 1))
@@ -242,6 +273,8 @@ class Agent:
         self._init_modes()
         self._subscribe()
         self.log = AgentLog.empty(self.K)
+        if self.fuser is not None and not m.hunter[i]:
+            self._init_recon()
 
     def _init_links(self) -> None:
         """Neighbours (subscriptions, consensus in-edges), the neighbour table or lockstep barrier, the
@@ -311,7 +344,7 @@ class Agent:
         self.tr.subscribe(command_topic(s, AddressKind.ALL), qos=1)
         if self.group >= 0:
             self.tr.subscribe(command_topic(s, AddressKind.GROUP, self.group), qos=1)
-        if self.opt.targets == "messages":
+        if self.opt.targets in ("messages", "fused"):
             for r in self.recon_ids:
                 if r != i:
                     self.tr.subscribe(target_topic(s, r))
@@ -417,9 +450,16 @@ class Agent:
                 self.last_gs = self.clock()
                 self._on_command(msg)
             elif isinstance(msg, TargetEstimateMessage):
+                if self.fuser is not None:
+                    if self._target_drop is not None and self._target_drop.random() < self.opt.target_loss:
+                        self.targets_dropped += 1
+                        continue
+                    self._fuse(msg, t_recv)
+                    continue
                 old = self.targets_rx.get(msg.target_id)
                 if old is None or msg.timestamp > old.timestamp:
                     self.targets_rx[msg.target_id] = msg
+        self._drain_own_estimates()
         return n
 
     def _on_state(self, msg: StateMessage, t_recv: float) -> None:
@@ -486,6 +526,165 @@ class Agent:
 
     # ------------------------------------------------------------------------------------------ targets
 
+    def _fused_mission(self, scn: Scenario, shared: Mission | None) -> Mission:
+        """``targets="fused"``: the agent's own mission whose target trajectories are the fused estimates;
+        the true trajectories go, guarded, to the synthetic frame source's world (``self._truth``)."""
+        from encircle.perception.frames import guard_truth
+        from encircle.perception.fusion import FusionConfig, TrackFuser
+        from encircle.swarm.recon import EstimatedTrajectory, target_cues
+
+        m = build_mission(scn)  # never the shared one: its trajectories are the truth
+        self._truth = guard_truth(m.targets, owner=f"agent {self.i}")
+        psd = scn.perception.filter.accel_psd if scn.perception is not None and scn.perception.filter.model == "cv" else 0.05
+        cues = target_cues(scn)
+        fuser = self.fuser = TrackFuser(FusionConfig(accel_psd=psd, lost_after_s=self.opt.target_lost_s), cues=cues)
+        m.targets = [EstimatedTrajectory(fuser, j, cues[j], lambda: self.t0) for j in range(len(cues))]
+        self._own_est: deque = deque()
+        self._target_drop = np.random.default_rng([scn.seed, 31337, self.i]) if self.opt.target_loss > 0 else None
+        self.targets_dropped = 0
+        self._target_status: dict[int, str] = {}
+        self.est_log = np.full((self.K, 6), np.nan)  # own target: fused p_n, p_e, v_n, v_e, sigma_n, sigma_e per period
+        self.est_status = np.zeros(self.K, np.int8)  # 0 none, 1 tracking, 2 lost
+        return m
+
+    def _init_recon(self) -> None:
+        """A reconnaissance agent's onboard perception (``swarm/recon.py``) on its frame source."""
+        from encircle.perception import frames as FR
+        from encircle.perception.error_models import PoseErrorModel
+        from encircle.swarm.recon import ReconPerception, vehicle_class
+
+        scn, o, i = self.scn, self.opt, self.i
+        if scn.perception is None:
+            raise ValueError(
+                f"agent {self.name}: targets=fused on a reconnaissance agent needs the scenario's perception section"
+            )
+        prof = scn.perception.profile
+        intr, mount = prof.camera.intrinsics(), prof.camera.mount()
+        rng = np.random.default_rng([scn.seed, 7919, i])
+        detector = o.detector or scn.perception.detector
+        yolo = scn.perception.yolo
+        if detector == "yolo" and yolo.sources is not None and self.name not in yolo.sources:
+            detector = "camera_model"
+        self.telemetry = FR.TelemetryBuffer()
+        if o.frames == "synthetic":
+            world = FR.World(
+                self._truth,
+                [t.size_m for t in scn.targets],
+                [vehicle_class(t.size_m) for t in scn.targets],
+                0.0,
+                scn.perception.iota_ht,
+            )
+            self._world = world
+            pe = PoseErrorModel(prof.pose, 1, np.random.default_rng([scn.seed, 104729, i]))
+            source: FR.FrameSource = FR.SyntheticFrameSource(
+                world, intr, mount, pe, render=detector == "yolo", render_seed=scn.seed
+            )
+        elif o.frames == "video":
+            if o.frames_telemetry is None or o.frames_camera_file is None:
+                raise ValueError("video frame source: give the telemetry CSV and the camera YAML")
+            source = FR.VideoFrameSource(
+                o.frames_telemetry, o.frames_camera_file, video=o.frames_video, frames=o.frames_folder, origin=self.origin
+            )
+        elif o.frames == "camera":
+            if o.camera is None:
+                raise ValueError("camera frame source: give the camera (device index, file, RTSP URL or GStreamer pipeline)")
+            source = FR.CameraFrameSource(o.camera, self.telemetry, intr, mount, clock=self.clock)
+        else:
+            raise ValueError(f"frame source {o.frames!r}: synthetic | video | camera")
+        self.frames = source
+        self.recon = ReconPerception(scn, i, source, self._publish_estimate, self.clock, rng, detector, o.yolo_model)
+        self._worker: ReconWorker | None = None
+
+    def _recon_pose(self, ts: float, fix) -> None:
+        """The camera's pose this period: the true pose into the synthetic world (the camera is where the
+        vehicle is), the agent's own telemetry into the buffer a live camera's frames are paired with."""
+        from encircle.perception.frames import SyntheticFrameSource
+
+        self.telemetry.push(ts, fix.pos, fix.euler)
+        if isinstance(self.frames, SyntheticFrameSource):
+            true = self.link.true_state()
+            self._world.t0 = self._start_time()
+            self.frames.observe(ts, true.pos, true.euler)
+
+    def recon_step(self) -> None:
+        """Inline perception (in-process runs): the newest frame through the chain; a worker thread's
+        failure is raised here."""
+        if self.recon is None:
+            return
+        if self._worker is not None:
+            if self._worker.error is not None:
+                raise RuntimeError(
+                    f"agent {self.name}: reconnaissance thread failed: {self._worker.error}"
+                ) from self._worker.error
+            return
+        self.recon.step()
+        self._drain_own_estimates()
+
+    def start_recon_thread(self) -> None:
+        from encircle.swarm.recon import ReconWorker
+
+        if self.recon is None or self._worker is not None:
+            return
+        assert self.scn.perception is not None
+        self._worker = ReconWorker(self.recon, self.scn.perception.profile.detection.rate_hz)
+        self._worker.start()
+
+    def stop_recon(self) -> None:
+        if self.recon is not None:
+            if self._worker is not None:
+                self._worker.close()
+            self.recon.source.close()
+
+    def _publish_estimate(self, msg: TargetEstimateMessage) -> None:
+        """A TARGET message of the own perception: on the wire, and into the own fusion (any thread)."""
+        self.tr.publish(target_topic(self.opt.swarm, self.i), encode(msg))
+        self._own_est.append((self.clock(), msg))
+
+    def _drain_own_estimates(self) -> None:
+        if self.fuser is None:
+            return
+        while self._own_est:
+            t_recv, msg = self._own_est.popleft()
+            self._fuse(msg, t_recv)
+
+    def _fuse(self, msg: TargetEstimateMessage, t_recv: float) -> None:
+        from encircle.perception.fusion import SourceEstimate
+
+        assert self.fuser is not None
+        x = np.array([msg.p_ned[0], msg.p_ned[1], msg.v_ned[0], msg.v_ned[1]], float)
+        self.fuser.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
+
+    def _own_target(self) -> int:
+        """The scenario target this agent serves: its group's (hunters; a LOCK overrides) or the one its
+        follow path names (reconnaissance), else -1."""
+        if self.target_override is not None:
+            return int(self.target_override)
+        if self.m.hunter[self.i]:
+            return int(self.m.target_of[self.i])
+        path = self.scn.agents[self.i].path
+        if isinstance(path, ReconFollow):
+            return self.m.target_ids.index(path.target)
+        return -1
+
+    def _note_target_status(self, k: int, t: float) -> None:
+        """The own target's fused estimate into the log; lost/back/acquired as events."""
+        ti = self._own_target()
+        if ti < 0 or self.fuser is None:
+            return
+        tr = self.m.targets[ti]
+        st = getattr(tr, "status", "none")
+        f = self.fuser.for_label(ti, (self.t0 or 0.0) + t) if st != "none" else None
+        if f is not None:
+            self.est_log[k] = (*f.x[:4], math.sqrt(max(f.P[0, 0], 0.0)), math.sqrt(max(f.P[1, 1], 0.0)))
+        self.est_status[k] = {"none": 0, "tracking": 1, "lost": 2}[st]
+        old = self._target_status.get(ti, "none")
+        if st != old:
+            self._target_status[ti] = st
+            what = {"lost": "target_lost", "tracking": "target_acquired" if old == "none" else "target_back"}.get(
+                st, "target_dropped"
+            )
+            self._event(what, target=ti)
+
     def _target_states(self, t: float):
         tstates = [tr.state(t) for tr in self.m.targets]
         if self.opt.targets == "messages" and self.t0 is not None:
@@ -535,6 +734,8 @@ class Agent:
         ts = self.clock() if self.opt.lockstep else self._start_time() + t
         fix = self.link.own_state(ts)
         self._meas = (fix.pos, fix.vel)
+        if self.recon is not None:
+            self._recon_pose(ts, fix)
         msg = StateMessage.from_ned(self.i, k, ts, fix.pos, fix.vel, self._o, self.mode)
         self._state_payload = encode(msg)
         self.tr.publish(state_topic(self.opt.swarm, self.i), self._state_payload)
@@ -577,8 +778,12 @@ class Agent:
         self.vehicle_events()
         if not self.opt.lockstep:
             self._failsafes(now)
+        if self.recon is not None:
+            self.recon_step()
         c0 = time.perf_counter()
         tstates = self._target_states(t)
+        if self.fuser is not None:
+            self._note_target_status(k, t)
         formation = self._formation(t, tstates, view)
         mode, cmd = self.mode, None
         if mode != Mode.LANDED and not self._autopilot_flies():
@@ -624,7 +829,20 @@ class Agent:
         ti = self.target_override if self.target_override is not None else max(int(m.target_of[i]), 0)
         target = TargetRef(*(np.asarray(x, float)[None] for x in tstates[ti]))
         tracking, z_ref, hold = m.hunter[o].copy(), m.z_ref[o].copy(), m.start_pos[o].copy()
+        hold_vel = None
         src, w, rows = self.in_src[:0], self.in_w[:0], np.zeros(0, np.intp)
+        if self.fuser is not None and mode == Mode.TRACKING and getattr(m.targets[ti], "status", "none") == "none":
+            tracking[:] = False  # no estimate of the target (yet, or any more): hold where it was
+            hold[0] = self.hold_point
+        elif self.fuser is not None and mode == Mode.HOVER and self.reason != "comms_silent" and not m.hunter[i]:
+            from encircle.swarm.recon import recon_reference
+
+            mine = self._own_target()
+            est = (tstates[mine][0], tstates[mine][1], getattr(m.targets[mine], "status", "none")) if mine >= 0 else None
+            p_ref, v_ref = recon_reference(self.scn, i, self.k * self.T, est, self.hold_point)
+            if est is not None and est[2] == "tracking":
+                self.hold_point = p_ref.copy()
+            hold[0, :2], hold_vel = p_ref[:2], v_ref[None]
         if mode == Mode.TRACKING or (mode == Mode.HOVER and self.reason != "comms_silent" and not m.hunter[i]):
             if len(self.in_src):
                 rows = view.select(self.in_src)
@@ -643,7 +861,7 @@ class Agent:
         own = OwnState(self._meas[0][None], self._meas[1][None])
         f = FormationRef(formation.p[o], formation.v[o], formation.a[o])
         gains = Gains(m.kp[o], m.kv[o], m.pin[o])
-        return LawInputs(own, f, target, gains, edges, HoldRef(tracking, hold, z_ref), m.yaw[o]), v_cap
+        return LawInputs(own, f, target, gains, edges, HoldRef(tracking, hold, z_ref, hold_vel), m.yaw[o]), v_cap
 
     def _log_period(self, k: int, t: float, now: float, mode: Mode, cmd: Command | None, n_fresh: int, ctl: float) -> None:
         L, s = self.log, self.link.true_state()
@@ -670,6 +888,8 @@ class Agent:
     def run_free(self, stop=lambda: False) -> None:
         """Free-running at the control rate on the wall clock, from ``self.t0``."""
         T, o = self.T, self.opt
+        if o.recon_thread:
+            self.start_recon_thread()
         for k in range(self.K):
             if stop():
                 break
@@ -735,7 +955,28 @@ class Agent:
             "events": self.events,
             "neighbour_events": [list(e) for e in self.table.events],
             "options": {k: (v if not isinstance(v, GeodeticOrigin) else asdict(v)) for k, v in asdict(self.opt).items()},
+            **self._target_summary(),
         }
+
+    def _target_arrays(self) -> dict:
+        """fused: the own target's estimate per period; recon: its raw localizations and published estimates."""
+        if self.fuser is None:
+            return {}
+        out = {"est": self.est_log, "est_status": self.est_status, "est_target": np.array(self._own_target())}
+        if self.recon is not None:
+            out["recon_raw"] = np.array(self.recon.raw, float).reshape(-1, 3)
+            out["recon_published"] = np.array(self.recon.published, float).reshape(-1, 8)
+        return out
+
+    def _target_summary(self) -> dict:
+        if self.fuser is None:
+            return {}
+        out: dict = {
+            "fusion": {"received": self.fuser.received, "dropped_fault": self.targets_dropped, "events": self.fuser.events[-200:]}
+        }
+        if self.recon is not None:
+            out["recon"] = self.recon.summary()
+        return out
 
     def save(self, folder: str | Path) -> Path:
         folder = Path(folder)
@@ -756,6 +997,7 @@ class Agent:
             wall=L.wall,
             max_attitude_step=L.max_attitude_step,
             k_done=np.array(self.k + 1),
+            **self._target_arrays(),
         )
         p = folder / f"agent-{self.i}.json"
         p.write_text(json.dumps(self.summary(), indent=1, default=_json_default))

@@ -185,6 +185,7 @@ class GroundStation:
         self.events: list[dict] = []
         self.pending: dict[int, PendingCommand] = {}
         self.estimates: dict[tuple[int, int], tuple[float, TargetEstimateMessage]] = {}  # (source, target) -> newest
+        self._init_tracks(lost_after_s)
         self._cid = itertools.count(1)
         self._seq_cmd, self._seq_hb = SequenceCounter(), SequenceCounter()
         self._last_hb = -math.inf
@@ -206,6 +207,10 @@ class GroundStation:
         self.events.append(ev)
         if self.record is not None:
             self.record.event(now, ev)
+        if self.echo_events and (what.startswith("target_") or what in ("lost", "back", "will")):
+            t = ev["t"]
+            detail = " ".join(f"{k}={v}" for k, v in kw.items())
+            print(f"[ground t={'-' if t is None else f'{t:7.2f}'} s] {what} {detail}", flush=True)
 
     def alarm(self, kind: str, agent: AgentMonitor | None = None, **kw) -> dict | None:
         """Raise an alarm (at most once per ``alarm_repeat_s`` for one kind and agent; all are counted)."""
@@ -306,6 +311,7 @@ class GroundStation:
                         self._heard(a, t_recv)
             elif isinstance(msg, TargetEstimateMessage):
                 self.estimates[(msg.source_id, msg.target_id)] = (t_recv, msg)
+                self._on_estimate(msg, t_recv)
                 self._heard(a, t_recv)
             elif isinstance(msg, AckMessage):
                 self._heard(a, t_recv)
@@ -353,6 +359,94 @@ class GroundStation:
             silent_s=round(self.clock() - a.last_msg, 3) if math.isfinite(a.last_msg) else None,
         )
 
+    # ------------------------------------------------------------------------------------------ targets
+
+    def _init_tracks(self, lost_after_s: float) -> None:
+        """The ground station's own fusion of the reconnaissance estimates (no truth: the same
+        :class:`~encircle.perception.fusion.TrackFuser` as the agents) and per-recon link figures."""
+        from encircle.perception.fusion import FusionConfig, TrackFuser
+        from encircle.swarm.recon import target_cues
+
+        self.fuser = TrackFuser(FusionConfig(lost_after_s=lost_after_s), cues=target_cues(self.scn))
+        self.track_status: dict[int, str] = {}
+        self.echo_events = False  # print target/agent events on the terminal (encircle ground)
+        self._last_print = -math.inf
+        self.recon_rx: dict[int, dict] = {}  # source -> {"times": deque of capture times, "lat": deque of latencies}
+
+    def _on_estimate(self, msg: TargetEstimateMessage, t_recv: float) -> None:
+        from collections import deque
+
+        from encircle.perception.fusion import SourceEstimate
+
+        x = np.array([msg.p_ned[0], msg.p_ned[1], msg.v_ned[0], msg.v_ned[1]], float)
+        self.fuser.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
+        r = self.recon_rx.setdefault(msg.source_id, {"times": deque(maxlen=400), "lat": deque(maxlen=400), "n": 0})
+        if not r["times"] or msg.timestamp > r["times"][-1]:
+            r["times"].append(msg.timestamp)  # one capture time per processed frame
+        r["lat"].append(t_recv - msg.timestamp)
+        r["n"] += 1
+
+    def _track_status(self, now: float) -> None:
+        """Flag a designated target lost (no estimate for ``lost_after_s``) or back, once each."""
+        for j in range(len(self.m.targets)):
+            st = self.fuser.target_state(j, now)[3]
+            old = self.track_status.get(j, "none")
+            if st != old:
+                self.track_status[j] = st
+                what = {"lost": "target_lost", "tracking": "target_acquired" if old == "none" else "target_back"}
+                self._event(what.get(st, "target_dropped"), target=self.m.target_ids[j], id=j)
+
+    def _print_status(self, now: float) -> None:
+        """The terminal station's line every 5 s: each target's status and σ, each recon's rate and latency."""
+        tr = " ".join(
+            f"{x['target'] or '#' + str(x['track'])}:{x['status']}(age {x['age_s']:.2f}s, σ {math.sqrt(max(x['cov'][0] + x['cov'][2], 0)):.3f} m)"
+            for x in self.tracks(now)
+            if x["target"] is not None
+        )
+        rc = " ".join(f"{r['agent']}:{r['rate_hz']:.1f}Hz/{(r['latency_p50_s'] or 0) * 1e3:.0f}ms" for r in self.recon_links(now))
+        print(f"[ground t={self.mission_time(now):7.2f} s] targets {tr} | recon {rc}", flush=True)
+
+    def tracks(self, now: float | None = None) -> list[dict]:
+        """Every fused track: designation, status, age, position, velocity and its 2×2 position covariance."""
+        now = self.clock() if now is None else now
+        out = []
+        for e in self.fuser.estimates(now):
+            P = e.P[:2, :2]
+            out.append(
+                {
+                    "track": e.track,
+                    "target": None if e.label is None else self.m.target_ids[e.label],
+                    "status": "lost" if e.lost else "tracking",
+                    "age_s": round(e.age_s, 3),
+                    "n": round(float(e.x[0]), 3),
+                    "e": round(float(e.x[1]), 3),
+                    "vn": round(float(e.x[2]), 3),
+                    "ve": round(float(e.x[3]), 3),
+                    "cov": [round(float(P[0, 0]), 6), round(float(P[0, 1]), 6), round(float(P[1, 1]), 6)],
+                    "sources": [self.m.ids[s] if 0 <= s < self.m.n else str(s) for s in e.sources],
+                }
+            )
+        return out
+
+    def recon_links(self, now: float | None = None, window_s: float = 2.0) -> list[dict]:
+        """Per reconnaissance agent: the detection rate it achieves (distinct capture times per second over
+        the last ``window_s``) and the capture→reception latency (p50 / p99 of the newest 400 estimates)."""
+        now = self.clock() if now is None else now
+        out = []
+        for src, r in sorted(self.recon_rx.items()):
+            recent = [t for t in r["times"] if t >= now - window_s]
+            lat = np.array(r["lat"], float)
+            out.append(
+                {
+                    "agent": self.m.ids[src] if 0 <= src < self.m.n else str(src),
+                    "rate_hz": round(len(recent) / window_s, 2),
+                    "latency_p50_s": round(float(np.percentile(lat, 50)), 4) if len(lat) else None,
+                    "latency_p99_s": round(float(np.percentile(lat, 99)), 4) if len(lat) else None,
+                    "estimates": r["n"],
+                }
+            )
+        return out
+
     # ------------------------------------------------------------------------------------------ periodic
 
     def step(self) -> None:
@@ -367,6 +461,10 @@ class GroundStation:
             for a in self.agents.values():
                 if not a.lost and now - a.last_msg > self.lost_after_s:
                     self._flag_lost(a, "silent")
+            self._track_status(now)
+            if self.echo_events and self.recon_rx and now - self._last_print >= 5.0:
+                self._last_print = now
+                self._print_status(now)
         for cid, p in self.pending.items():
             if p.done_at is None and not p.gave_up and now >= p.next_retry:
                 if p.attempts > self.retries:
@@ -435,6 +533,8 @@ class GroundStation:
             "agents": self.monitor(),
             "alarms": self.alarms,
             "alarm_counts": dict(self.alarm_counts),
+            "tracks": self.tracks(),
+            "recon": self.recon_links(),
             "events": self.events,
             "commands": {
                 cid: {
@@ -608,6 +708,7 @@ def ground_main(
     m = build_mission(scn)
     rec = _ground_record(record, scn, m, swarm, origin, lockstep, faults) if record else None
     gs = GroundStation(scn, tr, swarm=swarm, origin=origin, record=rec, lost_after_s=lost_after_s, mission=m)
+    gs.echo_events = True
     schedule = [parse_command(c) for c in commands or []]
     server, live = _ground_web(gs, web, password) if web is not None else (None, None)
     hook = _periodic_summary(gs, summary, live.tick if live is not None else None)

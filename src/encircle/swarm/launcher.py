@@ -191,10 +191,14 @@ def in_process_result(run: InProcessRun):
 
     if run.record is None:
         raise ValueError("run_in_process(record=...) is needed for a result")
+    from encircle.swarm.recon import attach_distributed_perception
+
     with tempfile.TemporaryDirectory() as d:
         for a in run.agents:
             a.save(d)
-        return build_result(run.record, d, run.agents[0].scn if run.agents else None)
+        res = build_result(run.record, d, run.agents[0].scn if run.agents else None)
+        attach_distributed_perception(res, d)
+        return res
 
 
 # ------------------------------------------------------------------------------------------ processes

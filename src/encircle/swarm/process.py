@@ -141,6 +141,7 @@ def agent_main(
         agent._event("finished")
         return 0
     finally:
+        agent.stop_recon()
         if log_dir:
             agent.save(log_dir)
         tr.close()

@@ -28,8 +28,10 @@ def replay(
     """Recording -> metrics.json + time series + figures (``write_run``); returns the metrics."""
     from encircle.experiments.metrics import compute_metrics
     from encircle.sim.output import write_run
+    from encircle.swarm.recon import attach_distributed_perception
 
     res = build_result(record, agent_logs, scenario)
+    attach_distributed_perception(res, agent_logs)  # fused runs: Table 3's localization errors
     metrics = compute_metrics(res)
     metrics["swarm"] = swarm_metrics(res, record)
     write_run(res, metrics, Path(out_dir), plots=plots, animation=animation)

@@ -1,0 +1,302 @@
+"""Fusion of target estimates from several reconnaissance agents, without the truth (docs/design.md §7).
+
+Input: estimates ``x = [p_n, p_e, v_n, v_e]`` with their full 4×4 covariance ``P`` and time of validity
+(the capture time of the frame), each from one reconnaissance agent (``source``) labelled with that
+agent's *own* track id (``source_track``) — an id with no meaning elsewhere. Output: one fused estimate
+per track, predicted to the time the control law asks for, with its covariance, age and status.
+
+Choices (the paper is silent; each is documented in docs/design.md §7):
+
+* **Per source, the newest estimate only.** A reconnaissance agent's estimate is already the output of
+  its own Kalman filter, so re-filtering the sequence of one source's estimates would count the same
+  measurements many times over (overconfident). A track keeps each source's newest estimate.
+* **Across sources: covariance intersection** (Julier & Uhlmann), because the estimates of two sources
+  are correlated by an unknown amount (the same target manoeuvre enters both filters' process noise):
+  ``P⁻¹ = Σ wᵢ Pᵢ⁻¹``, ``P⁻¹x = Σ wᵢ Pᵢ⁻¹ xᵢ``, weights ``wᵢ ∝ 1/tr(Pᵢ)`` (the fast closed-form weights
+  of Niehsen 2002; Σ wᵢ = 1). CI never claims more certainty than the best source; with one source the
+  fused estimate *is* that source's estimate.
+* **Prediction (latency compensation) and covariance growth**: every source estimate is predicted from
+  its time of validity to the asked time with the constant-velocity model and its white-acceleration
+  process noise (``accel_psd``, m²/s³, :func:`encircle.perception.target_filter.process_noise`) — so
+  the covariance grows while no estimate arrives. A source estimate older than ``source_timeout_s``
+  leaves the fusion.
+* **Association by gating, no ids from the truth**: a ``(source, source_track)`` pair that belongs to a
+  live track stays with it; a new pair joins the live track whose fused position (predicted to the
+  estimate's time) is within the chi-square gate (2 dof, ``gate_probability``) of the estimate's
+  position under the sum of both position covariances (nearest first), else it starts a new track.
+* **Labels (which scenario target a track is)**: the operator's designation — the scenario's target
+  start positions (``cues``, from the scenario file, not the simulation) — labels a new track that
+  starts within ``cue_gate_m`` of an unclaimed cue; a new track near a *lost* labelled track
+  (``reacquire_m``) takes over its label. Labels never come from the detector.
+* **Lost**: a track with no estimate for more than ``lost_after_s`` is *lost* (status ``lost``); its
+  group holds at the last estimate (:meth:`TrackFuser.target_state`) and the ground station flags it.
+  A track silent for ``drop_after_s`` is removed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from encircle.perception.target_filter import process_noise, transition_matrix
+
+__all__ = ["FusedEstimate", "FusionConfig", "SourceEstimate", "TrackFuser", "covariance_intersection", "predict_cv"]
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    accel_psd: float = 0.05  # m²/s³, the prediction's process noise
+    gate_probability: float = 0.9973
+    min_gate_m: float = 1.0  # a gate never narrower than this (m), whatever the covariances say
+    lost_after_s: float = 1.0
+    source_timeout_s: float = 2.0
+    drop_after_s: float = 60.0
+    cue_gate_m: float = 8.0
+    reacquire_m: float = 10.0
+    heading_tau_s: float = 2.0  # target heading (formations behind it): the estimated velocity low-passed with this
+    heading_min_speed_mps: float = 0.2  # slower: the heading coasts
+
+    @property
+    def gate_d2(self) -> float:
+        return float(-2.0 * math.log(1.0 - self.gate_probability))  # chi-square, 2 dof, closed form
+
+
+@dataclass(frozen=True)
+class SourceEstimate:
+    """One reconnaissance agent's estimate: ``x (4,)`` [n, e, v_n, v_e], ``P (4, 4)``, valid at ``t``."""
+
+    source: int
+    source_track: int
+    t: float
+    x: np.ndarray
+    P: np.ndarray
+    t_received: float = math.nan
+
+
+@dataclass(frozen=True)
+class FusedEstimate:
+    track: int
+    label: int | None  # scenario target index, or None (not designated)
+    t: float  # the time it is predicted to
+    x: np.ndarray
+    P: np.ndarray
+    age_s: float  # time since the newest estimate's time of validity
+    sources: tuple[int, ...]
+    lost: bool
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.x[:2]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[2:4]
+
+
+@dataclass
+class _Track:
+    id: int
+    label: int | None
+    born: float
+    per_source: dict[int, SourceEstimate] = field(default_factory=dict)
+    last_t: float = -math.inf  # newest time of validity
+    last_x: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    lost_flagged: bool = False
+
+
+def predict_cv(x: np.ndarray, P: np.ndarray, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-velocity prediction of ``(x, P)`` by ``dt ≥ 0`` seconds (covariance grows by ``Q(dt)``)."""
+    if dt <= 0:
+        return x.copy(), P.copy()
+    F = transition_matrix("cv", dt)
+    return F @ x, F @ P @ F.T + process_noise("cv", dt, accel_psd)
+
+
+def covariance_intersection(xs: list[np.ndarray], Ps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Fast covariance intersection of estimates with unknown correlation (weights ∝ 1/tr P)."""
+    if len(xs) == 1:
+        return xs[0].copy(), Ps[0].copy()
+    tr = np.array([max(float(np.trace(P)), 1e-12) for P in Ps])
+    w = (1.0 / tr) / np.sum(1.0 / tr)
+    n = xs[0].size
+    info, vec = np.zeros((n, n)), np.zeros(n)
+    for wi, x, P in zip(w, xs, Ps):
+        Pi = np.linalg.inv(P + np.eye(n) * 1e-9)
+        info += wi * Pi
+        vec += wi * Pi @ x
+    Pf = np.linalg.inv(info)
+    return Pf @ vec, 0.5 * (Pf + Pf.T)
+
+
+class TrackFuser:
+    """Tracks of the targets from every reconnaissance agent's estimates (module docstring).
+
+    ``cues``: ``(M, 2)`` designated start positions of the scenario's targets (labels), or ``None``."""
+
+    def __init__(self, config: FusionConfig | None = None, cues: np.ndarray | None = None):
+        self.cfg = config or FusionConfig()
+        self.cues = None if cues is None else np.asarray(cues, float).reshape(-1, 2)
+        self.tracks: dict[int, _Track] = {}
+        self.pairs: dict[tuple[int, int], int] = {}
+        self._ids = itertools.count()
+        self.events: list[dict] = []
+        self.received = 0
+        self.t_start: float | None = None
+        self._cache: dict[tuple[int, float], tuple] = {}  # target_state per (label, t), cleared by add()
+
+    # -------------------------------------------------------------------------------------- input
+
+    def add(self, e: SourceEstimate) -> int:
+        """Take in one estimate; returns the track it went to."""
+        if self.t_start is None:
+            self.t_start = e.t
+        self.received += 1
+        self._cache.clear()
+        tid = self.pairs.get((e.source, e.source_track))
+        if tid is not None and tid not in self.tracks:
+            tid = None
+        if tid is None:
+            tid = self._gate(e)
+        if tid is None:
+            tid = self._new_track(e)
+        tr = self.tracks[tid]
+        self.pairs[(e.source, e.source_track)] = tid
+        old = tr.per_source.get(e.source)
+        if old is None or e.t >= old.t:
+            tr.per_source[e.source] = e
+        if e.t >= tr.last_t:
+            tr.last_t, tr.last_x = e.t, e.x.copy()
+        if tr.lost_flagged:
+            tr.lost_flagged = False
+            self.events.append({"event": "track_back", "track": tid, "label": tr.label, "t": e.t})
+        return tid
+
+    def _gate(self, e: SourceEstimate) -> int | None:
+        best, best_d2 = None, self.cfg.gate_d2
+        for tid, tr in self.tracks.items():
+            if e.source in tr.per_source and (e.source, tr.per_source[e.source].source_track) in self.pairs:
+                other = tr.per_source[e.source]
+                if other.source_track != e.source_track and e.t - other.t < self.cfg.lost_after_s:
+                    continue  # this source sees that target as another of its tracks right now
+            f = self._fuse(tr, e.t, drop_old=True)
+            if f is None:
+                continue
+            d = e.x[:2] - f[0][:2]
+            S = e.P[:2, :2] + f[1][:2, :2] + np.eye(2) * (self.cfg.min_gate_m**2 / self.cfg.gate_d2)
+            d2 = float(d @ np.linalg.solve(S, d))
+            if d2 <= best_d2:
+                best, best_d2 = tid, d2
+        return best
+
+    def _new_track(self, e: SourceEstimate) -> int:
+        tid = next(self._ids)
+        label = self._label_for(e)
+        self.tracks[tid] = _Track(tid, label, e.t)
+        self.events.append({"event": "track_new", "track": tid, "label": label, "t": e.t, "source": e.source})
+        return tid
+
+    def _label_for(self, e: SourceEstimate) -> int | None:
+        p = e.x[:2]
+        lost = [
+            (float(np.linalg.norm(tr.last_x[:2] - p)), tid)
+            for tid, tr in self.tracks.items()
+            if tr.label is not None and e.t - tr.last_t > self.cfg.lost_after_s
+        ]
+        lost = [c for c in lost if c[0] <= self.cfg.reacquire_m]
+        if lost:
+            _, old = min(lost)
+            label = self.tracks[old].label
+            del self.tracks[old]  # the new track takes over
+            return label
+        if self.cues is None:
+            return None
+        claimed = {tr.label for tr in self.tracks.values() if tr.label is not None}
+        d = np.linalg.norm(self.cues - p, axis=1)
+        for j in np.argsort(d):
+            if d[j] > self.cfg.cue_gate_m:
+                break
+            if int(j) not in claimed:
+                return int(j)
+        return None
+
+    # -------------------------------------------------------------------------------------- output
+
+    def _fuse(self, tr: _Track, t: float, drop_old: bool = True) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
+        xs, Ps, srcs = [], [], []
+        for s, e in tr.per_source.items():
+            if drop_old and t - e.t > self.cfg.source_timeout_s and len(tr.per_source) > 1:
+                newest = max(o.t for o in tr.per_source.values())
+                if newest - e.t > self.cfg.source_timeout_s:
+                    continue
+            x, P = predict_cv(e.x, e.P, t - e.t, self.cfg.accel_psd)
+            xs.append(x)
+            Ps.append(P)
+            srcs.append(s)
+        if not xs:
+            return None
+        x, P = covariance_intersection(xs, Ps)
+        return x, P, tuple(sorted(srcs))
+
+    def estimates(self, t: float) -> list[FusedEstimate]:
+        """Every track predicted to ``t`` (lost ones too, flagged); drops tracks silent for ``drop_after_s``."""
+        out = []
+        for tid in list(self.tracks):
+            tr = self.tracks[tid]
+            age = t - tr.last_t
+            if age > self.cfg.drop_after_s:
+                del self.tracks[tid]
+                self.events.append({"event": "track_dropped", "track": tid, "label": tr.label, "t": t})
+                continue
+            f = self._fuse(tr, t)
+            if f is None:
+                continue
+            lost = age > self.cfg.lost_after_s
+            if lost and not tr.lost_flagged:
+                tr.lost_flagged = True
+                self.events.append({"event": "track_lost", "track": tid, "label": tr.label, "t": t, "age_s": round(age, 3)})
+            out.append(FusedEstimate(tid, tr.label, t, f[0], f[1], age, f[2], lost))
+        return out
+
+    def for_label(self, label: int, t: float) -> FusedEstimate | None:
+        """The track designated as scenario target ``label`` (predicted to t), or None."""
+        tr = self._labelled(label)
+        if tr is None:
+            return None
+        f = self._fuse(tr, t)
+        if f is None:  # pragma: no cover - a track always has a source
+            return None
+        age = t - tr.last_t
+        return FusedEstimate(tr.id, tr.label, t, f[0], f[1], age, f[2], age > self.cfg.lost_after_s)
+
+    def _labelled(self, label: int) -> _Track | None:
+        return next((tr for tr in self.tracks.values() if tr.label == label), None)
+
+    def target_state(self, label: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        """``(p (3,), v (3,), a (3,), status)`` of target ``label`` for the control law at t.
+
+        ``status``: ``tracking`` (the fused estimate predicted to t), ``lost`` (no estimate for
+        ``lost_after_s``: the last estimate, at rest — the group holds there) or ``none`` (never seen)."""
+        key = (int(label), float(t))
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = self._target_state(label, t)
+            if len(self._cache) > 64:
+                self._cache.pop(next(iter(self._cache)))
+        p, v, a, status = hit
+        return p.copy(), v.copy(), a.copy(), status
+
+    def _target_state(self, label: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        z3 = np.zeros(3)
+        tr = self._labelled(label)
+        if tr is None:
+            return z3, z3, z3, "none"
+        if t - tr.last_t > self.cfg.lost_after_s:
+            return np.array([tr.last_x[0], tr.last_x[1], 0.0]), z3, z3, "lost"
+        f = self._fuse(tr, t)
+        if f is None:  # pragma: no cover - a track always has a source
+            return z3, z3, z3, "none"
+        x = f[0]
+        return np.array([x[0], x[1], 0.0]), np.array([x[2], x[3], 0.0]), z3, "tracking"

@@ -1,0 +1,486 @@
+"""The reconnaissance agent's onboard perception, and the target path of every agent that uses estimates.
+
+A reconnaissance agent (``role: recon``) runs, at the detection rate (``perception.profile.detection.
+rate_hz``; when detection is slower, as fast as it goes, always on the newest frame):
+
+    frame source (perception/frames.py) ─▶ detector (camera_model on the synthetic source's view, or the
+    YOLO ONNX model on the image) ─▶ localization of each detection from the frame's pose (Eqs. 37–41;
+    box fit for image detections) with its first-order covariance ─▶ its own tracker (one Kalman filter
+    per target, unlabelled measurements: nearest-neighbour gating, no ids from the truth) ─▶ one TARGET
+    message per track updated by this frame: time of validity = the frame's capture time, position,
+    velocity, the full 4×4 covariance of [p_n, p_e, v_n, v_e]; target id = the agent's own track id.
+
+Achieved detection rate (frames processed per second) and capture→publish latency are logged
+(:class:`ReconStats`, in the agent's summary and on the ground station).
+
+Agents with ``targets="fused"`` (hunters, and the reconnaissance agents themselves for their own path)
+never hold the target truth: their mission's target trajectories are :class:`EstimatedTrajectory`
+objects reading a :class:`~encircle.perception.fusion.TrackFuser` fed by the TARGET messages; the
+truth lives only in the synthetic frame source's :class:`~encircle.perception.frames.World`, guarded
+(:func:`~encircle.perception.frames.guard_truth`: a read from anywhere else raises).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from encircle.comms.messages import TargetEstimateMessage
+from encircle.config.scenario import ReconCircle, ReconFollow, Scenario
+from encircle.perception.frames import Frame, FrameSource
+from encircle.perception.fusion import TrackFuser
+from encircle.perception.localize import localization_covariance, localize_pixels_nan
+from encircle.perception.target_filter import Measurement, TargetTracker
+from encircle.sim.targets import Trajectory
+
+CLASS_NAMES = ("car", "truck", "bus")
+
+
+def vehicle_class(size_lwh) -> int:
+    """Car / truck / bus from the vehicle length (as the renderer and the simulator's loop)."""
+    L = size_lwh[0]
+    return 0 if L < 6.0 else (1 if L < 9.5 else 2)
+
+
+def target_cues(scn: Scenario) -> np.ndarray:
+    """The operator's designation of the targets: their start positions as the scenario *file* gives
+    them (``start_m`` / ``position_m`` / the circle's start point / the first waypoint), ``(M, 2)``."""
+    out = []
+    for t in scn.targets:
+        tr = t.trajectory
+        if hasattr(tr, "start_m"):
+            out.append(tr.start_m)
+        elif hasattr(tr, "position_m"):
+            out.append(tr.position_m)
+        elif hasattr(tr, "points_m"):
+            out.append(tr.points_m[0])
+        else:  # circle
+            a = math.radians(tr.phase_deg)
+            out.append((tr.center_m[0] + tr.radius_m * math.cos(a), tr.center_m[1] + tr.radius_m * math.sin(a)))
+    return np.array(out, float).reshape(-1, 2)
+
+
+class EstimatedTrajectory(Trajectory):
+    """A target as the agent knows it: the fused estimate of the track designated ``label``
+    (:meth:`TrackFuser.target_state`), at mission time t (clock time ``t0 + t``). Before anything is
+    known: the cue (the designated start position), at rest, status ``none``."""
+
+    def __init__(self, fuser: TrackFuser, label: int, cue, clock_t0: Callable[[], float | None]):
+        self.fuser, self.label, self._t0 = fuser, int(label), clock_t0
+        self.cue = np.array([cue[0], cue[1], 0.0], float)
+        self.initial_heading = 0.0
+        self.status = "none"
+        self._ht: float | None = None
+        self._vs = np.full(2, np.nan)  # low-passed velocity (heading)
+        self._psi = self._psi_dot = 0.0
+
+    def heading(self, t: float, last: float | None = None) -> tuple[float, float]:
+        """(ψ, ψ̇) of the target from its estimated velocity: the direction of the fused velocity,
+        low-passed as a vector (time constant ``heading_tau_s``; no angle wrap, and a slow or uncertain
+        velocity weighs little), ψ̇ the rate of that direction. The direction of a filtered velocity
+        wanders by several degrees at walking speed, and an arc behind the target of radius r swings by
+        r·δψ with it. Until the velocity is known to better than its own size (σ_v < |v|), and below
+        ``heading_min_speed_mps``, the heading coasts."""
+        if self._ht is not None and t == self._ht:
+            return self._psi, self._psi_dot
+        cfg = self.fuser.cfg
+        f = self.fuser.for_label(self.label, (self._t0() or 0.0) + t)
+        psi_old = self._psi if self._ht is not None else float(last or 0.0)
+        if f is not None and not f.lost:
+            v = f.x[2:4]
+            sp = math.hypot(v[0], v[1])
+            sig = math.sqrt(max(f.P[2, 2] + f.P[3, 3], 0.0))
+            if sp >= cfg.heading_min_speed_mps and sig < sp:
+                dt = t - self._ht if self._ht is not None else math.inf
+                g = 1.0 if not np.isfinite(self._vs).all() else 1.0 - math.exp(-max(dt, 0.0) / cfg.heading_tau_s)
+                self._vs = v.copy() if g >= 1.0 else self._vs + g * (v - self._vs)
+        psi = float(math.atan2(self._vs[1], self._vs[0])) if np.isfinite(self._vs).all() else psi_old
+        if self._ht is not None and t > self._ht:
+            self._psi_dot = float(((psi - psi_old + math.pi) % (2 * math.pi) - math.pi) / (t - self._ht))
+        self._psi, self._ht = psi, t
+        return self._psi, self._psi_dot
+
+    def state(self, t: float):
+        t0 = self._t0()
+        p, v, a, status = self.fuser.target_state(self.label, (t0 or 0.0) + t)
+        self.status = status
+        if status == "none":
+            return self.cue.copy(), np.zeros(3), np.zeros(3)
+        return p, v, a
+
+
+@dataclass
+class ReconStats:
+    frames: int = 0  # frames processed
+    detections: int = 0
+    localized: int = 0
+    published: int = 0
+    t_first: float = math.nan
+    t_last: float = math.nan
+    latency_s: list[float] = field(default_factory=list)  # capture -> publish, per processed frame
+    process_s: list[float] = field(default_factory=list)  # detect + localize + filter, per frame
+
+    def rate_hz(self) -> float | None:
+        if self.frames < 2 or not self.t_last > self.t_first:
+            return None
+        return (self.frames - 1) / (self.t_last - self.t_first)
+
+    def summary(self) -> dict:
+        lat = np.array(self.latency_s) if self.latency_s else np.zeros(0)
+        proc = np.array(self.process_s) if self.process_s else np.zeros(0)
+
+        def q(a, p):
+            return None if not len(a) else round(float(np.percentile(a, p)), 5)
+
+        return {
+            "frames": self.frames,
+            "detections": self.detections,
+            "localized": self.localized,
+            "published": self.published,
+            "detection_rate_hz": None if self.rate_hz() is None else round(float(self.rate_hz() or 0.0), 3),
+            "latency_p50_s": q(lat, 50),
+            "latency_p99_s": q(lat, 99),
+            "latency_max_s": None if not len(lat) else round(float(lat.max()), 5),
+            "process_p50_s": q(proc, 50),
+            "process_p99_s": q(proc, 99),
+        }
+
+
+class ReconPerception:
+    """Frame source → detector → localization → own tracker → TARGET messages (module docstring).
+
+    ``publish(msg)`` sends one message; ``source_id`` is the agent's wire id; ``detector``:
+    ``"camera_model"`` (needs frames with a ``view``: the synthetic source) or ``"yolo"``."""
+
+    def __init__(
+        self,
+        scn: Scenario,
+        source_id: int,
+        source: FrameSource,
+        publish: Callable[[TargetEstimateMessage], None],
+        clock: Callable[[], float],
+        rng: np.random.Generator,
+        detector: str | None = None,
+        yolo_model: str | None = None,
+    ):
+        if scn.perception is None:
+            raise ValueError("reconnaissance agent: the scenario has no perception section")
+        self.cfg = cfg = scn.perception
+        self.id, self.source, self.publish, self.clock = int(source_id), source, publish, clock
+        self.kind = detector or cfg.detector
+        prof = cfg.profile
+        self.detector: Any
+        if self.kind == "camera_model":
+            from encircle.perception.camera_detector import CameraModelDetector
+
+            self.detector = CameraModelDetector(source.intrinsics, source.mount, prof.detection, rng, class_names=CLASS_NAMES)
+        elif self.kind == "yolo":
+            from encircle.perception.yolo_onnx import YoloOnnxDetector, default_model_path
+
+            self.detector = YoloOnnxDetector(
+                yolo_model or cfg.yolo.model or str(default_model_path()), conf_thres=cfg.yolo.conf_threshold
+            )
+        else:
+            raise ValueError(f"detector {self.kind!r}: camera_model | yolo")
+        self.tracker = TargetTracker(cfg.filter.model_copy(update={"auto_id_start": 0}))
+        heights: dict[int, list[float]] = {}
+        for t in scn.targets:
+            heights.setdefault(vehicle_class(t.size_m), []).append(float(t.size_m[2]))
+        self.class_height = {c: float(np.mean(h)) for c, h in heights.items()}
+        self.stats = ReconStats()
+        self.seq = 0
+        self.raw: list[tuple[float, float, float]] = []  # (t_capture, n, e) of every localized detection
+        self.published: list[tuple] = []  # (t, track, n, e, v_n, v_e, sigma_n, sigma_e)
+        self.errors: dict[int, int] = {}
+
+    # ------------------------------------------------------------------------------------------ one frame
+
+    def step(self, now: float | None = None) -> list[TargetEstimateMessage]:
+        """Process the newest frame (if any): returns the messages published."""
+        now = self.clock() if now is None else now
+        frame = self.source.grab(now)
+        if frame is None:
+            return []
+        c0 = time.perf_counter()
+        dets = self._detect(frame)
+        st = self.stats
+        st.frames += 1
+        st.detections += len(dets)
+        if math.isnan(st.t_first):
+            st.t_first = now
+        st.t_last = now
+        t = frame.t_capture
+        if dets:
+            pts, cov = self._localize(frame, dets)
+            for q in range(len(dets)):
+                if not np.all(np.isfinite(pts[q, :2])):
+                    continue
+                C = cov[q] if np.all(np.isfinite(cov[q])) else np.eye(2) * 0.25
+                self.tracker.add(Measurement(t, pts[q, :2].copy(), C + np.eye(2) * 1e-6, source_id=self.id, target_id=None))
+                self.raw.append((t, float(pts[q, 0]), float(pts[q, 1])))
+                st.localized += 1
+        self.tracker.step(t)
+        out = []
+        for tid, e in self.tracker.estimates(t).items():
+            if e.last_update_t < t - 1e-9:  # not seen in this frame: say nothing (the receivers' age grows)
+                continue
+            k_tr = int(tid)  # type: ignore[call-overload]  # the tracker's automatic ids are ints
+            P = np.asarray(e.covariance)[:4, :4]
+            P = 0.5 * (P + P.T)
+            msg = TargetEstimateMessage(
+                self.id,
+                k_tr % 0xFFFF,
+                self._next_seq(),
+                t,
+                (float(e.position[0]), float(e.position[1]), 0.0),
+                (float(e.velocity[0]), float(e.velocity[1]), 0.0),
+                TargetEstimateMessage.pack_covariance(P),
+            )
+            out.append(msg)
+            self.published.append(
+                (
+                    t,
+                    k_tr,
+                    float(e.position[0]),
+                    float(e.position[1]),
+                    float(e.velocity[0]),
+                    float(e.velocity[1]),
+                    float(math.sqrt(P[0, 0])),
+                    float(math.sqrt(P[1, 1])),
+                )
+            )
+        st.process_s.append(time.perf_counter() - c0)
+        for msg in out:
+            self.publish(msg)
+        st.published += len(out)
+        st.latency_s.append(self.clock() - t)
+        return out
+
+    def _next_seq(self) -> int:
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        return self.seq
+
+    def _detect(self, frame: Frame) -> list:
+        if self.kind == "camera_model":
+            if frame.view is None:
+                raise ValueError(
+                    f"{self.source.kind} frames carry no world view: the camera_model detector needs the synthetic source"
+                )
+            return self.detector.detect(frame.view)
+        if frame.image is None:
+            raise ValueError(f"{self.source.kind} frames carry no image: the yolo detector needs a rendered or real image")
+        return self.detector.detect(frame.image)
+
+    def _localize(self, frame: Frame, dets: list) -> tuple[np.ndarray, np.ndarray]:
+        """Eqs. 37–41 from the frame's pose (box fit for image detections): points ``(D, 3)`` (NaN where
+        invalid) and 2×2 horizontal covariances ``(D, 2, 2)``."""
+        cfg, prof = self.cfg, self.cfg.profile
+        intr, mount, pose = self.source.intrinsics, self.source.mount, frame.pose
+        px = np.array([d.center_uv for d in dets], float)
+        th = np.array([self.class_height.get(int(d.class_id), 1.5) for d in dets])
+        D = len(dets)
+        pts, reason = localize_pixels_nan(
+            px,
+            np.broadcast_to(pose.pos_ned, (D, 3)),
+            np.broadcast_to(pose.euler, (D, 3)),
+            intr,
+            mount,
+            target_height_m=th,
+            iota_ht=cfg.iota_ht,
+            height_agl_m=np.full(D, pose.height_agl_m),
+        )
+        for r in reason[~np.all(np.isfinite(pts), axis=1)]:
+            self.errors[int(r)] = self.errors.get(int(r), 0) + 1
+        if frame.image is not None and cfg.yolo.localize == "box_fit":
+            from encircle.perception.boxfit import refine_by_box_fit
+
+            refine_by_box_fit(dets, pts, pose.pos_ned, pose.euler, intr, mount, float(pose.pos_ned[2] + pose.height_agl_m))
+        sig_att = np.deg2rad(np.asarray(prof.pose.attitude_sigma_deg, float))
+        cov = np.concatenate(
+            [
+                localization_covariance(
+                    px[q : q + 1],
+                    pose.pos_ned,
+                    pose.euler,
+                    intr,
+                    mount,
+                    max(prof.detection.pixel_sigma_px, 0.5),
+                    sig_att,
+                    prof.pose.position_sigma_h_m,
+                    prof.pose.height_sigma_m,
+                    target_height_m=float(th[q]),
+                    iota_ht=cfg.iota_ht,
+                )
+                for q in range(D)
+            ]
+        )
+        return pts, cov
+
+    def summary(self) -> dict:
+        return {
+            "detector": self.kind,
+            "source": self.source.kind,
+            **self.stats.summary(),
+            "frames_source": self.source.stats.as_dict(),
+            "localization_failures": {str(k): v for k, v in self.errors.items()},
+        }
+
+
+class ReconWorker:
+    """Runs :meth:`ReconPerception.step` in its own thread at up to ``rate_hz`` (free-running agents),
+    so that a slow detector never delays the agent's own 20 Hz control."""
+
+    def __init__(self, perception: ReconPerception, rate_hz: float):
+        self.p, self.period = perception, 1.0 / float(rate_hz)
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="recon", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        nxt = self.p.clock()
+        try:
+            while not self.stop.is_set():
+                self.p.step()
+                nxt += self.period
+                wait = nxt - self.p.clock()
+                if wait > 0:
+                    self.stop.wait(wait)
+                else:
+                    nxt = self.p.clock()
+                    self.stop.wait(0.002)
+        except BaseException as exc:  # surfaced by the agent's loop
+            self.error = exc
+
+    def close(self) -> None:
+        self.stop.set()
+        self._thread.join(timeout=5.0)
+
+
+def recon_reference(
+    scn: Scenario, index: int, t: float, est: tuple[np.ndarray, np.ndarray, str] | None, hold: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where reconnaissance agent ``index`` flies at mission time t: ``(pos (3,), vel (3,))`` horizontal
+    (the altitude is its set-point). hover: the start; circle: its circle; follow: stand off behind the
+    estimate of its target along its fixed yaw (``est = (p, v, status)``; without one it holds ``hold``)."""
+    a = scn.agents[index]
+    path = a.path
+    p, v = np.array(hold, float).copy(), np.zeros(3)
+    if isinstance(path, ReconCircle):
+        s = -1.0 if path.clockwise else 1.0
+        w = -s * path.speed_mps / path.radius_m
+        th0 = math.atan2(a.start_m[1] - path.center_m[1], a.start_m[0] - path.center_m[0])
+        ang = th0 + w * t
+        p[:2] = np.array(path.center_m) + path.radius_m * np.array([math.cos(ang), math.sin(ang)])
+        v[:2] = path.radius_m * w * np.array([-math.sin(ang), math.cos(ang)])
+    elif isinstance(path, ReconFollow) and est is not None and est[2] == "tracking":
+        tgt = next(x for x in scn.targets if x.id == path.target)
+        yaw = math.radians(a.yaw_deg)
+        assert scn.perception is not None
+        hc = a.altitude_m - 0.5 * tgt.size_m[2]
+        d = (
+            path.standoff_m
+            if path.standoff_m is not None
+            else hc / math.tan(math.radians(scn.perception.profile.camera.tilt_deg))
+        )
+        p[:2] = est[0][:2] - d * np.array([math.cos(yaw), math.sin(yaw)])
+        v[:2] = est[1][:2]
+    return p, v
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+
+
+class DistributedPerception:
+    """The evaluator's view of a distributed run's perception, for ``compute_metrics`` (Table 3): the
+    same ``arrays()`` / ``recon`` / ``summary()`` as the simulator's loop, built from the agents' logs.
+
+    The evaluator may read the truth (the agents never do): each raw localization of a reconnaissance
+    agent is paired with the nearest true target at its capture time (within ``assoc_m``); the filtered
+    estimate of target j at period k is the fused estimate the first hunter of j's group (lowest index
+    with one) fed to its law."""
+
+    def __init__(
+        self, mission, logs: dict[int, dict], summaries: dict[int, dict], t0: float, t: np.ndarray, assoc_m: float = 5.0
+    ):
+        from encircle.sim.targets import TargetTruth
+
+        m = mission
+        self.recon = np.nonzero(~m.hunter)[0]
+        self.log = SimpleNamespace(frames=[])  # no detection frames are kept in a distributed run
+        M = len(m.targets)
+        self._summaries = summaries
+        raw = []
+        for r, i in enumerate(self.recon):
+            rows = logs.get(int(i), {}).get("recon_raw")
+            if rows is None:
+                continue
+            for tc, n, e in np.asarray(rows).reshape(-1, 3):
+                tm = float(tc - t0)
+                tp = TargetTruth.at(m.targets, tm).p[:, :2]
+                d = np.hypot(tp[:, 0] - n, tp[:, 1] - e)
+                j = int(np.argmin(d))
+                if d[j] <= assoc_m:
+                    raw.append((tm, r, j, n, e, tp[j, 0], tp[j, 1]))
+        self.raw = np.array(raw, float).reshape(-1, 7)
+        K = len(t)
+        self.t = np.asarray(t, float)
+        self.est = np.full((K, M, 2), np.nan)
+        self.est_v = np.full((K, M, 2), np.nan)
+        self.truth = np.zeros((K, M, 2))
+        for k, tk in enumerate(self.t):
+            self.truth[k] = TargetTruth.at(m.targets, float(tk)).p[:, :2]
+        for j in range(M):
+            hunters = [int(h) for h in np.nonzero(m.hunter & (m.target_of == j))[0] if "est" in logs.get(int(h), {})]
+            for h in sorted(hunters, reverse=True):  # lowest index last: it wins where it has an estimate
+                est = np.asarray(logs[h]["est"])[:K]
+                ok = np.isfinite(est[:, 0])
+                self.est[: len(est)][ok, j] = est[ok, :2]
+                self.est_v[: len(est)][ok, j] = est[ok, 2:4]
+
+    def arrays(self) -> dict:
+        return {"raw": self.raw, "est_t": self.t, "est_pos": self.est, "est_vel": self.est_v, "true_pos": self.truth}
+
+    def summary(self) -> dict:
+        return {"detector": "distributed", "recon_agents": self._summaries}
+
+
+def attach_distributed_perception(res, agent_logs) -> None:
+    """Where the agents' logs (``agent-<i>.npz`` / ``.json``) hold fused estimates, put a
+    :class:`DistributedPerception` into ``res.extra["perception"]`` (so ``compute_metrics`` reports
+    Table 3's localization errors per group)."""
+    import json
+    from pathlib import Path
+
+    if agent_logs is None:
+        return
+    folder = Path(agent_logs)
+    logs, summaries = {}, {}
+    for i in range(res.mission.n):
+        p = folder / f"agent-{i}.npz"
+        if not p.exists():
+            continue
+        with np.load(p) as z:
+            if "est" not in z.files:
+                continue
+            logs[i] = {k: z[k] for k in z.files if k in ("est", "est_status", "recon_raw", "recon_published")}
+        js = folder / f"agent-{i}.json"
+        if js.exists():
+            s = json.loads(js.read_text())
+            if "recon" in s:
+                summaries[res.mission.ids[i]] = s["recon"]
+    if not logs:
+        return
+    t0 = res.extra.get("header", {}).get("t0")
+    if t0 is None:
+        raise ValueError("the recording's header has no t0: cannot place the estimates on mission time")
+    res.extra["perception"] = DistributedPerception(res.mission, logs, summaries, float(t0), res.log.t)
