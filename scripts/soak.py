@@ -12,7 +12,7 @@ ground station, one process per agent) with faults drawn at random per mission:
 
 While a mission runs, the resident memory (``VmRSS``) of every process of the launcher's tree is sampled
 every second. Reported per mission and in total: memory per process kind at warm-up (5 s after the
-start) and at the end, its growth (MiB and MiB/min), message counters (ground station and agents:
+start) and at the end of the mission (before the replay), its growth (MiB and MiB/min), message counters (ground station and agents:
 received, accepted, rejected by reason), collisions and the minimum distance, encirclement, the exit code
 against the one the injected faults call for, and the events of the fault timeline.
 
@@ -178,8 +178,10 @@ def freezer(t0: float, stops: list[dict], run_parent: Path, name: str, done: lis
             pass
 
 
-def growth(samples: list[tuple[float, float]], t0: float, warm_s: float = 5.0) -> dict:
-    after = [(t, m) for t, m in samples if t >= t0 + warm_s]
+def growth(samples: list[tuple[float, float]], t0: float, t_end: float, warm_s: float = 5.0) -> dict:
+    """RSS from warm-up (``t0 + warm_s``) to the end of the mission (``t_end``; the replay and the writing
+    of the outputs after it are not flying)."""
+    after = [(t, m) for t, m in samples if t0 + warm_s <= t <= t_end]
     if len(after) < 2:
         return {"warm_mib": None, "end_mib": None, "peak_mib": None, "growth_mib": None, "growth_mib_per_min": None}
     (ta, ma), (tb, mb) = after[0], after[-1]
@@ -238,7 +240,7 @@ def one_mission(k: int, args, rng: random.Random, out: Path) -> dict:
     rec["exit_expected"] = proc.returncode in expected_codes(f)
     mem = {}
     for r, samples in sampler.samples.items():
-        mem[r] = growth(samples, t0 or t_begin)
+        mem[r] = growth(samples, t0 or t_begin, (t0 or t_begin) + args.mission_s)
     rec["memory"] = mem
     try:
         m = json.loads((out / name / "metrics.json").read_text())

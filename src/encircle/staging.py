@@ -171,9 +171,13 @@ def sweep_stale(folder: str | Path) -> list[Path]:
     Each removal is logged (a warning: printed on stderr unless logging is configured otherwise)."""
     removed: list[Path] = []
     try:
-        entries = [e for e in Path(folder).iterdir() if e.name.startswith(".") and e.is_dir() and not e.is_symlink()]
+        listing = [e for e in Path(folder).iterdir() if e.name.startswith(".") and not e.is_symlink()]
     except OSError:
         return removed
+    entries = [e for e in listing if e.is_dir()]
+    for lf in listing:
+        if lf.name.endswith(".lock") and lf.is_file() and _stale_lock(lf):
+            removed.append(lf)
     for d in entries:
         try:
             owner = json.loads((d / SCRATCH).read_text())["out"]
@@ -199,6 +203,33 @@ def sweep_stale(folder: str | Path) -> list[Path]:
             if fd is not None:
                 _unlock(lp, fd)
     return removed
+
+
+def _stale_lock(path: Path) -> bool:
+    """Remove ``path`` when it is a lock file of ours (``PID`` and a newline) that nobody holds and whose
+    process is gone (a run killed with SIGKILL before it could remove it); True when removed."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return False
+    if not (text.endswith("\n") and text[:-1].isdigit()):
+        return False
+    try:
+        os.kill(int(text[:-1]), 0)
+        return False  # its process lives (it may be about to take the lock again)
+    except ProcessLookupError:
+        pass
+    except PermissionError:
+        return False
+    with _HELD_GUARD:
+        if str(Path(os.path.abspath(path))) in _HELD:
+            return False
+    fd = _try_lock(path)
+    if fd is None:
+        return False
+    _unlock(path, fd)
+    log.warning("removed %s: the lock file of an encircle run that was killed", path)
+    return True
 
 
 def _owned_here(d: Path) -> bool:

@@ -250,4 +250,11 @@ def test_encircle_run_killed_leaves_a_folder_the_next_run_removes(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "removed" in r.stderr and ".A.log-" in r.stderr and "was killed" in r.stderr
     assert sorted(x.name for x in tmp_path.iterdir()) == ["B"]
+    # killed before any working folder existed: only its lock file is left, and the next run removes it
+    p = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert _wait(lambda: (tmp_path / ".A.lock").exists(), 120.0)
+    p.send_signal(signal.SIGKILL)
+    p.wait(10)
+    r2 = subprocess.run(r.args, env=env, capture_output=True, text=True, timeout=120)
+    assert r2.returncode == 0 and sorted(x.name for x in tmp_path.iterdir()) == ["B"], (r2.stderr, list(tmp_path.iterdir()))
     print(f"\nleft by the killed run: {left}; the next run: {[ln for ln in r.stderr.splitlines() if 'removed' in ln]}")

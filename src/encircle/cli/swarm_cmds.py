@@ -251,10 +251,22 @@ def swarm_cmd(
         f"({'lockstep' if lockstep else 'free-running 20 Hz'}{', secure' if secure else ''}{', TLS' if tls else ''})",
         err=True,
     )
+    import signal
+
     from encircle.staging import release_output
 
+    def terminated(signum, frame):
+        raise _Terminated()
+
+    try:
+        prev = signal.signal(signal.SIGTERM, terminated)
+    except ValueError:  # not the main thread
+        prev = None
     try:
         m = run_swarm(cfg)
+    except _Terminated:
+        typer.echo("terminated (SIGTERM): every process and the broker were stopped", err=True)
+        raise typer.Exit(128 + signal.SIGTERM) from None
     except KeyboardInterrupt:
         typer.echo("interrupted: every process and the broker were stopped", err=True)
         raise typer.Exit(130) from None
@@ -262,8 +274,14 @@ def swarm_cmd(
         _fail(str(exc), 1)
     finally:
         release_output(out_dir)
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
     _print(m, out_dir)
     raise typer.Exit(_print_outcome(m))
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM of ``encircle swarm``: unwinds like Ctrl-C (every child stopped, the run folder removed)."""
 
 
 def _event_line(e: dict) -> str:
