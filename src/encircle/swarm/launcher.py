@@ -493,15 +493,22 @@ class _SwarmSession:
         return out
 
     def failsafe_events(self) -> list[dict]:
-        """Agents that ended the mission in a failsafe (the last mode change was for a failsafe reason)."""
+        """Agents that ended the mission in a failsafe (the last mode change was for a failsafe reason).
+        Mode changes in the last half second of the mission (or after it, for an agent running late) are
+        not counted: that is the neighbours finishing their mission first, not a fault."""
         out = []
+        t_last = self.cfg.scenario.duration_s - 0.5
         for i in range(self.m.n):
             p = self.logs / f"agent-{i}.json"
             try:
                 s = json.loads(p.read_text())
             except (OSError, ValueError):
                 continue
-            modes = [e for e in s.get("events", []) if e.get("event") == "mode" and e.get("reason") != "touchdown"]
+            modes = [
+                e
+                for e in s.get("events", [])
+                if e.get("event") == "mode" and e.get("reason") != "touchdown" and (e.get("t") or 0.0) < t_last
+            ]
             if modes and modes[-1].get("reason") in FAILSAFE_REASONS:
                 e = modes[-1]
                 t = e.get("t")
