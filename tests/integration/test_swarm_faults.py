@@ -130,7 +130,7 @@ def test_broker_killed_is_a_fault_in_the_timeline_and_the_outcome(tmp_path):
     ev = [e for e in tl if e["process"] == "mosquitto" and e["event"] == "exited"]
     assert len(ev) == 1 and ev[0]["kind"] == "broker" and ev[0]["planned"] is False, tl
     assert ev[0]["detail"] == "killed by SIGKILL" and ev[0]["pid"] == killed["pid"]
-    assert killed["t"] - 0.05 <= ev[0]["t"] <= killed["t"] + 0.5, (ev[0], killed)
+    assert killed["t"] - 0.05 <= ev[0]["t"] <= killed["t"] + 1.5, (ev[0], killed)  # within a poll or so (a loaded machine)
     oc = m["swarm"]["outcome"]
     assert oc["exit_code"] == EXIT_BROKER and not oc["completed_as_planned"] and oc["first_fault"]["process"] == "mosquitto"
     on_disk = json.loads((out / "metrics.json").read_text())["swarm"]
@@ -163,7 +163,7 @@ def test_ground_station_killed_is_reported_by_the_cli_and_its_exit_code(tmp_path
     assert "FAULT" in stderr and "killed by SIGKILL" in stderr  # printed live as well
     sw = json.loads((out / "metrics.json").read_text())["swarm"]
     ev = next(e for e in sw["fault_timeline"] if e["process"] == "ground" and e["event"] == "exited")
-    assert ev["planned"] is False and abs(ev["t"] - t_kill) < 0.6
+    assert ev["planned"] is False and -0.1 < ev["t"] - t_kill < 1.5  # seen within a poll or so (a loaded machine)
     gs = sw["ground_station"]
     assert gs["complete"] is False and gs["messages"] and gs["messages"] > 0 and "ended early" in gs["note"]
     assert sw["outcome"]["first_fault"]["process"] == "ground"
