@@ -74,10 +74,20 @@ def agent_cmd(
     geofence_radius: float = typer.Option(500.0, help="failsafe: horizontal radius about the origin (m)"),
     geofence_alt: float = typer.Option(60.0, help="failsafe: maximum altitude (m)"),
     stale: float = typer.Option(0.25, help="a neighbour older than this leaves consensus/avoidance (s)"),
+    vehicle: str = typer.Option(
+        "sim",
+        "--vehicle",
+        help="sim (own simulated vehicle) | mavlink:URL (ArduPilot) | px4:URL; URL as pymavlink: tcp:HOST:PORT, "
+        "udp:HOST:PORT, serial:/dev/ttyACM0:921600 (docs/flight.md)",
+    ),
+    vehicle_cut: str | None = typer.Option(
+        None, help="fault injection: T:D closes the MAVLink connection at mission time T for D s"
+    ),
 ):
-    """One agent: its own vehicle model (SITL) and the distributed law at the control rate."""
+    """One agent: its vehicle (own simulated model, or a flight controller over MAVLink) and the distributed law."""
     _watch_launcher()
     from encircle.config.scenario import ScenarioError
+    from encircle.flight.mavlink import FlightError
     from encircle.swarm.agent import AgentOptions
     from encircle.swarm.process import agent_main
 
@@ -119,10 +129,24 @@ def agent_cmd(
             jitter_s=jitter,
             fault_seed=fault_seed,
             options=opt,
+            vehicle=vehicle,
+            vehicle_cut=_cut(vehicle_cut),
         )
     except (ScenarioError, ValueError, KeyError) as exc:
         _fail(str(exc))
+    except FlightError as exc:
+        _fail(str(exc), 1)
     raise typer.Exit(rc)
+
+
+def _cut(spec: str | None) -> tuple[float, float] | None:
+    if not spec:
+        return None
+    try:
+        t, d = (float(x) for x in spec.split(":"))
+    except ValueError:
+        raise ValueError(f"--vehicle-cut {spec!r}: expected T:D (seconds)") from None
+    return t, d
 
 
 def ground_cmd(

@@ -95,6 +95,7 @@ class LinkStatus(IntEnum):
     OFFLINE = 0
     ONLINE = 1
     DEGRADED = 2
+    VEHICLE_LOST = 3  # the agent runs, its flight controller is gone (no state from it): the agent is lost
 
 
 HEADER = struct.Struct("<BBHId")

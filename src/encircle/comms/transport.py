@@ -380,6 +380,7 @@ class NeighbourView:
     vel: np.ndarray
     age: np.ndarray  # s (inf where never heard)
     fresh: np.ndarray  # bool: age <= max_age
+    mode: np.ndarray | None = None  # (J,) int: the Mode in each neighbour's newest state (None: not known)
 
     def select(self, ids: Sequence[int]) -> np.ndarray:
         """Row indices of ``ids`` in this view."""
@@ -454,12 +455,13 @@ class NeighbourTable:
         pos = np.full((J, 3), np.nan)
         vel = np.zeros((J, 3))
         age = np.full(J, np.inf)
+        mode = np.zeros(J, np.int16)
         for k, j in enumerate(self.ids):
             e = self._e[int(j)]
             if e.seq < 0:
                 continue
             a = now - e.t_valid
-            age[k] = a
+            age[k], mode[k] = a, e.mode
             vel[k] = e.vel
             pos[k] = e.pos + e.vel * a if self.extrapolate else e.pos
         fresh = age <= self.max_age_s + 1e-9
@@ -477,4 +479,4 @@ class NeighbourTable:
                 self.events.append(ev)
                 if self.on_event is not None:
                     self.on_event(*ev)
-        return NeighbourView(self.ids.copy(), pos, vel, age, fresh)
+        return NeighbourView(self.ids.copy(), pos, vel, age, fresh, mode)

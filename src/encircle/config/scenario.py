@@ -107,6 +107,11 @@ class VehicleConfig(Strict):
     attitude_zeta: float = bounded(0.9, gt=0, le=100.0, description="attitude loop damping ratio")
     motor_tau_s: float = bounded(0.02, gt=0, le=10.0, unit="s", description="first-order thrust lag")
     backend: Literal["numpy", "numba"] = Field("numpy", description="numpy (reference) or numba (compiled kernels, same numbers)")
+    mavlink_command: Literal["attitude", "acceleration"] = Field(
+        "attitude",
+        description="set-point to a flight controller (--vehicle mavlink:URL, docs/flight.md): attitude = Eq. 36's "
+        "roll/pitch/yaw + normalized thrust (SET_ATTITUDE_TARGET), acceleration = the limited U (SET_POSITION_TARGET_LOCAL_NED)",
+    )
 
 
 # ------------------------------------------------------------------------------------------- avoidance

@@ -112,6 +112,8 @@ if TYPE_CHECKING:
 GS_HEARTBEAT_ID = MAX_AGENT_ID
 
 MODE_NAMES = {int(m): m.name for m in Mode}
+#: a neighbour in these modes is out of the formation: it stays in the avoidance, not in the consensus
+_LEFT_FORMATION = np.array([int(Mode.LANDING), int(Mode.LANDED), int(Mode.RETURNING), int(Mode.EMERGENCY)])
 
 
 @dataclass
@@ -148,6 +150,8 @@ class AgentOptions:
     will_expiry_s: int = 60
     max_state_age_s: float = 1.0  # validator: older messages are rejected as stale
     seed_offset: int = 1000
+    vehicle_stale_s: float = 1.0  # a flight controller's state older than this: not published, hold (autopilot's mode)
+    vehicle_lost_s: float = 3.0  # ... stale this long: the vehicle is lost (EMERGENCY, status VEHICLE_LOST), never commanded again
 
 
 def agent_neighbours(m: Mission, i: int, scope: str = "swarm") -> list[int]:
@@ -327,6 +331,9 @@ class Agent:
         self.resends = 0
         self.alive = True
         self.commanding = True  # False after a pilot override / autopilot failsafe: never fight it
+        self.vehicle_stale = False
+        self._stale_since = math.inf
+        self.link_status = LinkStatus.ONLINE
         self.k = 0
 
     # ------------------------------------------------------------------------------------------ wiring
@@ -375,7 +382,13 @@ class Agent:
         if not force and now - self._last_status < self.opt.status_period_s:
             return
         self._last_status = now
-        link = LinkStatus.DEGRADED if getattr(self.tr, "degraded", False) else LinkStatus.ONLINE  # takeover / storm
+        link = (
+            self.link_status
+            if self.link_status != LinkStatus.ONLINE
+            else (
+                LinkStatus.DEGRADED if getattr(self.tr, "degraded", False) else LinkStatus.ONLINE  # takeover / storm
+            )
+        )
         msg = StatusMessage(self.i, self.seq_status.next(), now, link, self.mode)
         self.tr.publish(status_topic(self.opt.swarm, self.i), encode(msg), qos=1, retain=True, expiry_s=self.opt.status_expiry_s)
 
@@ -399,7 +412,7 @@ class Agent:
         if not self.link.flies_modes:
             return False
         return self.mode in (Mode.LANDING, Mode.RETURNING, Mode.LANDED) or (
-            self.mode == Mode.HOVER and self.reason == "comms_silent"
+            self.mode == Mode.HOVER and self.reason in ("comms_silent", "vehicle_stale")
         )
 
     def _tell_vehicle(self, previous: Mode) -> None:
@@ -410,7 +423,7 @@ class Agent:
             self.link.land()
         elif self.mode == Mode.RETURNING:
             self.link.return_home()
-        elif self.mode == Mode.HOVER and self.reason == "comms_silent":
+        elif self.mode == Mode.HOVER and self.reason in ("comms_silent", "vehicle_stale"):
             self.link.hold()
         elif previous in (Mode.HOVER, Mode.RETURNING) and self.link.flies_modes and self.mode in (Mode.TRACKING, Mode.HOVER):
             self.link.hand_over()
@@ -423,11 +436,11 @@ class Agent:
                 if self.mode != Mode.LANDED:
                     self.set_mode(Mode.LANDED, "touchdown")
             elif ev.kind in ("override", "failsafe"):
-                if self.commanding:
-                    self._event(ev.kind, **ev.detail)
-                    reason = "pilot_override" if ev.kind == "override" else "autopilot_failsafe"
-                    self.set_mode(Mode.EMERGENCY, reason)
-                    self.commanding = False
+                self._event(ev.kind, **ev.detail)
+                self.commanding = False
+                reason = "pilot_override" if ev.kind == "override" else "autopilot_failsafe"
+                self.set_mode(Mode.EMERGENCY, reason)
+                print(f"agent {self.i}: {reason.replace('_', ' ')} ({ev.detail}); the agent stops commanding", flush=True)
             else:
                 self._event(f"vehicle_{ev.kind}", **ev.detail)
 
@@ -734,6 +747,9 @@ class Agent:
         ts = self.clock() if self.opt.lockstep else self._start_time() + t
         fix = self.link.own_state(ts)
         self._meas = (fix.pos, fix.vel)
+        if self.link.flies_modes and not self._vehicle_fresh(ts, fix):
+            self.publish_targets(t, ts)
+            return self._meas
         if self.recon is not None:
             self._recon_pose(ts, fix)
         msg = StateMessage.from_ned(self.i, k, ts, fix.pos, fix.vel, self._o, self.mode)
@@ -741,6 +757,36 @@ class Agent:
         self.tr.publish(state_topic(self.opt.swarm, self.i), self._state_payload)
         self.publish_targets(t, ts)
         return self._meas
+
+    def _vehicle_fresh(self, now: float, fix) -> bool:
+        """A flight controller's state older than ``vehicle_stale_s`` is not published (the others must not avoid
+        a guess) and the vehicle holds in its own mode (HOVER, ``vehicle_stale``: BRAKE / LOITER) until the state
+        is fresh again (< half that age: back to the law). Stale for ``vehicle_lost_s``: the vehicle is lost —
+        EMERGENCY, status VEHICLE_LOST (the ground station flags the agent lost), never commanded again."""
+        age = self.link.status().state_age_s
+        ok = bool(np.isfinite(fix.pos).all())
+        limit = self.opt.vehicle_stale_s * (0.5 if self.vehicle_stale else 1.0)  # hysteresis
+        fresh = ok and age <= limit
+        a = round(age, 2) if math.isfinite(age) else None
+        if not fresh and not self.vehicle_stale:
+            self.vehicle_stale, self._stale_since = True, now
+            self._event("vehicle_stale", state_age_s=a)
+            if self.commanding and self.mode in (Mode.TRACKING, Mode.HOVER):
+                self.set_mode(Mode.HOVER, "vehicle_stale")
+        elif not fresh and self.link_status == LinkStatus.ONLINE and now - self._stale_since > self.opt.vehicle_lost_s:
+            self._event("vehicle_lost", state_age_s=a)
+            print(
+                f"agent {self.i}: no state from the flight controller for {age:.1f} s: vehicle lost, stops commanding", flush=True
+            )
+            self.commanding = False
+            self.link_status = LinkStatus.VEHICLE_LOST
+            self.set_mode(Mode.EMERGENCY, "vehicle_lost")
+        elif fresh and self.vehicle_stale:
+            self._event("vehicle_back", after_s=round(now - self._stale_since, 2))
+            self.vehicle_stale, self._stale_since = False, math.inf
+            if self.commanding and self.mode == Mode.HOVER and self.reason == "vehicle_stale":
+                self.set_mode(Mode.TRACKING if self.m.hunter[self.i] else Mode.HOVER, "vehicle_back")
+        return fresh
 
     def resend_state(self) -> None:
         self.resends += 1
@@ -847,6 +893,8 @@ class Agent:
             if len(self.in_src):
                 rows = view.select(self.in_src)
                 f_in = view.fresh[rows]
+                if view.mode is not None:  # a neighbour that left the formation (landing, taken over) leaves the consensus
+                    f_in = f_in & ~np.isin(view.mode[rows], _LEFT_FORMATION)
                 src, w, rows = self.in_src[f_in], renormalize_weights(self.in_w, f_in)[f_in], rows[f_in]
         else:
             tracking[:] = False
@@ -956,6 +1004,7 @@ class Agent:
             "neighbour_events": [list(e) for e in self.table.events],
             "options": {k: (v if not isinstance(v, GeodeticOrigin) else asdict(v)) for k, v in asdict(self.opt).items()},
             **self._target_summary(),
+            "vehicle": {**asdict(self.link.status()), **(self.link.summary() if hasattr(self.link, "summary") else {})},
         }
 
     def _target_arrays(self) -> dict:
@@ -999,6 +1048,8 @@ class Agent:
             k_done=np.array(self.k + 1),
             **self._target_arrays(),
         )
+        if hasattr(self.link, "log_arrays"):  # a flight controller: set-points sent, ATTITUDE received
+            np.savez(folder / f"agent-{self.i}-vehicle.npz", **self.link.log_arrays())
         p = folder / f"agent-{self.i}.json"
         p.write_text(json.dumps(self.summary(), indent=1, default=_json_default))
         return p

@@ -300,6 +300,10 @@ class GroundStation:
                     self._event("will", agent=a.name, id=a.index)
                     self._on_will(a)
                     self._flag_lost(a, "last will")
+                elif msg.link == LinkStatus.VEHICLE_LOST:  # the agent is up, its flight controller is gone
+                    a.last_status_ts = max(a.last_status_ts, msg.timestamp)
+                    a.link, a.mode = msg.link.name, msg.mode.name
+                    self._flag_lost(a, "vehicle lost")
                 elif msg.timestamp >= a.last_status_ts:
                     a.last_status_ts = msg.timestamp
                     a.link, a.mode = msg.link.name, msg.mode.name

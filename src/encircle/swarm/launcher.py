@@ -213,7 +213,7 @@ EXIT_STALLED = 14  # a process was stopped (SIGSTOP) or still running at the har
 EXIT_FAILSAFE = 15  # every process ran, but an agent ended the mission in a failsafe (hold, land, return)
 _EXIT_BY_KIND = {"broker": EXIT_BROKER, "ground": EXIT_GROUND, "agent": EXIT_AGENT}
 #: an agent's mode change for one of these reasons is a failsafe (swarm.agent ``_failsafes``)
-FAILSAFE_REASONS = ("comms_silent", "ground_station_silent", "geofence")
+FAILSAFE_REASONS = ("comms_silent", "ground_station_silent", "geofence", "autopilot_failsafe", "vehicle_lost")
 
 
 def exit_code(event: dict) -> int:
@@ -253,6 +253,14 @@ class SwarmRun:
     quiet: bool = True
     on_start: Callable[[BrokerSetup, float], object] | None = None  # run in a thread once the start signal is written (tests)
     on_event: Callable[[dict], object] | None = None  # each fault-timeline event as the launcher sees it (the CLI prints it)
+    vehicle: str = "sim"  # sim | ardupilot-sitl (one ArduCopter SITL per agent, swarm/sitl.py)
+    sitl_binary: str | None = None
+    sitl_kill: list[tuple[int, float]] = field(default_factory=list)  # fault: (agent, mission time) SIGKILL its SITL
+    vehicle_urls: dict[int, str] = field(default_factory=dict)  # agent -> MAVLink URL instead of its SITL's TCP port
+    sitl_args: dict[int, list[str]] = field(default_factory=dict)  # agent -> extra SITL arguments (--serial1 …)
+    land_timeout_s: float = 90.0  # SITL: the agents land and disarm after the mission
+    sitl_first_instance: int | None = None  # SITL -I of agent 0 (default: the first free slots)
+    agent_extra: dict[int, list[str]] = field(default_factory=dict)  # agent -> extra ``encircle agent`` options
 
 
 def _spawn(args: list[str], log: Path) -> subprocess.Popen:
@@ -318,6 +326,25 @@ class _SwarmSession:
         self.children = Children(clock=self.mission_time, guardian=self.guardian)
         self.names = ["ground"] + [f"agent-{i}" for i in range(m.n)]
         self.error: str | None = None
+        self.sitl = None
+        if cfg.vehicle == "ardupilot-sitl":
+            from encircle.geodesy import DEFAULT_ORIGIN
+            from encircle.swarm.sitl import SwarmSitl
+
+            self.sitl = SwarmSitl(
+                run,
+                m.start_pos,
+                m.yaw,
+                DEFAULT_ORIGIN,
+                cfg.sitl_binary,
+                vehicle_urls=cfg.vehicle_urls,
+                sitl_args=cfg.sitl_args,
+                kills=cfg.sitl_kill,
+                first_instance=cfg.sitl_first_instance,
+            )
+            cfg.ready_timeout_s = max(cfg.ready_timeout_s, 300.0)
+        elif cfg.vehicle != "sim":
+            raise ValueError(f"vehicle {cfg.vehicle!r}: sim | ardupilot-sitl")
 
     def mission_time(self) -> float:
         """Seconds since the mission start (before it: since the launch, negative once t0 is known)."""
@@ -356,6 +383,10 @@ class _SwarmSession:
         cfg, common = self.cfg, self.common_args()
         self.broker.start()
         self.children.add("broker", "mosquitto", self.broker.process, str(self.broker.log_path))
+        if self.sitl is not None:  # one ArduCopter SITL per agent, watched like every child
+            self.sitl.start()
+            for inst in self.sitl.swarm.instances:
+                self.children.add("sitl", f"sitl-{inst.index}", inst.proc, str(inst.folder / "sitl.log"))
         gs_args = [
             "ground",
             *common,
@@ -384,6 +415,8 @@ class _SwarmSession:
                 str(self.ready / f"agent-{i}"),
                 *cfg.faults.to_args(),
                 *cfg.agent_args,
+                *(self.sitl.agent_args(i) if self.sitl is not None else []),
+                *cfg.agent_extra.get(i, []),
             ]
             log = self.logs / f"agent-{i}.log"
             self.children.add("agent", f"agent-{i}", _spawn(a_args, log), str(log))
@@ -456,8 +489,14 @@ class _SwarmSession:
         T = scn.control.period_s
         K = int(round(scn.duration_s / T))
         hard_end = t0 + (20 * scn.duration_s + 60 if self.cfg.lockstep else scn.duration_s + 30)
+        if self.sitl is not None:  # the agents land and disarm after the mission
+            hard_end += self.cfg.land_timeout_s + 10
         while time.time() < hard_end:
             now = time.time()
+            if self.sitl is not None:
+                for i in self.sitl.due(now - t0):
+                    self._report(self.children.planned(f"sitl-{i}", "kill", "SIGKILL (fault plan)", arg=i))
+                    self.sitl.swarm.kill(i)
             while events and now >= t0 + events[0][0]:
                 self._fault(*events.pop(0))
             self._poll()
@@ -472,8 +511,8 @@ class _SwarmSession:
             self._report(e)
 
     def stop(self) -> None:
-        """Every child: the ground station and the agents first, then the broker (SIGTERM, then SIGKILL)."""
-        self.children.stop_all(order=("agent", "ground"))
+        """Every child: the ground station and the agents first, then the SITLs and the broker (SIGTERM, then SIGKILL)."""
+        self.children.stop_all(grace_s=15.0 if self.sitl is not None else 3.0, order=("agent", "ground", "sitl"))
         self.broker.close()
         shutil.rmtree(self.secrets, ignore_errors=True)
 
@@ -547,6 +586,8 @@ class _SwarmSession:
             "ground_station": self.ground_summary(),
             "agents": _agent_summaries(self.logs, self.m.n),
         }
+        if self.sitl is not None:
+            swarm["sitl"] = self.sitl.summary()
         try:
             metrics = replay(
                 self.record, out_dir, agent_logs=self.logs, plots=cfg.plots, animation=cfg.animation, scenario=cfg.scenario
@@ -632,8 +673,13 @@ def _agent_summaries(logs: Path, n: int) -> dict:
                 k: s.get(k) for k in ("final_mode", "overruns", "resends", "accepted", "rejected", "max_used_age_s")
             }
             out[s["agent"]]["events"] = [
-                e for e in s.get("events", []) if e.get("event") in ("mode", "command", "geofence_breach")
+                e
+                for e in s.get("events", [])
+                if e.get("event")
+                in ("mode", "command", "geofence_breach", "override", "failsafe", "vehicle_lost", "airborne", "vehicle_end")
             ]
+            if "vehicle" in s and s["vehicle"].get("kind") != "sim":
+                out[s["agent"]]["vehicle"] = s["vehicle"]
         else:
             out[f"#{i}"] = {"final_mode": "no log (killed)"}
     return out

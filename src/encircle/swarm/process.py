@@ -94,8 +94,17 @@ def agent_main(
     jitter_s: float = 0.0,
     fault_seed: int = 0,
     options: AgentOptions | None = None,
+    vehicle: str = "sim",
+    vehicle_cut: tuple[float, float] | None = None,
+    land_timeout_s: float = 90.0,
 ) -> int:
-    """``encircle agent``: one agent over MQTT until the end of the scenario (or SIGTERM / Ctrl-C)."""
+    """``encircle agent``: one agent over MQTT until the end of the scenario (or SIGTERM / Ctrl-C).
+
+    ``vehicle``: ``sim`` (its own simulated vehicle) or a flight controller (``mavlink:URL``, ``px4:URL``,
+    :func:`encircle.flight.link.parse_vehicle_spec`): then before the MQTT start the agent connects,
+    checks health, sets parameters, arms and takes off to its start point (:func:`fly_prepare`); at the
+    end of the mission it lands (autopilot LAND) and waits until disarmed, then restores the parameters.
+    ``vehicle_cut`` = (T, D): fault injection, the MAVLink connection is closed at mission time T for D s."""
     from encircle.comms.broker import agent_username
     from encircle.config.scenario import load_scenario
     from encircle.swarm.faults import LinkImpairment
@@ -120,17 +129,24 @@ def agent_main(
         impairment=imp if imp.active else None,
         on_link_event=link_event,
     )
-    agent = Agent(scn, index, tr, opt)
-    holder.append(agent)
     stop = stop_flag()
-    tr.start()
+    link = make_vehicle_link(scn, index, vehicle, opt)
+    agent = Agent(scn, index, tr, opt, vehicle=link)
+    holder.append(agent)
     try:
+        if link is not None:
+            fly_prepare(agent, stop)
+        tr.start()
         if not tr.wait_connected(30.0):
             raise ConnectionError(f"agent {index}: no connection to {broker} in 30 s")
         time.sleep(0.3)  # SUBACKs
         agent.publish_status(force=True)
         touch(ready_file)
         agent.start(wait_start(start_file, t0))
+        if link is not None:
+            agent.link.hand_over()
+            if vehicle_cut is not None:
+                _schedule_cut(agent, vehicle_cut)
         try:
             if opt.lockstep:
                 agent.run_lockstep(stop=lambda: stop["flag"])
@@ -139,9 +155,95 @@ def agent_main(
         except KeyboardInterrupt:
             pass
         agent._event("finished")
+        if link is not None:
+            fly_finish(agent, land_timeout_s)
         return 0
     finally:
         agent.stop_recon()
+        if link is not None:
+            agent.link.close()
         if log_dir:
             agent.save(log_dir)
         tr.close()
+
+
+def make_vehicle_link(scn, index: int, vehicle: str, opt: AgentOptions):
+    """None for the simulated vehicle (the agent builds it), else the flight controller's MAVLink link."""
+    from encircle.flight.link import parse_vehicle_spec
+
+    kind, url = parse_vehicle_spec(vehicle)
+    if kind == "sim" or url is None:
+        return None
+    from encircle.flight.mavlink import make_mavlink_link
+
+    return make_mavlink_link(
+        kind,
+        url,
+        opt.origin,
+        name=f"agent {index}",
+        command=scn.vehicle.mavlink_command,
+        mass_kg=scn.vehicle.mass_kg,
+        max_tilt_deg=scn.vehicle.max_tilt_deg,
+        log=lambda s: print(s, flush=True),
+    )
+
+
+def fly_prepare(agent: Agent, stop: dict, connect_s: float = 60.0, ready_s: float = 180.0, takeoff_s: float = 60.0) -> None:
+    """The flight procedure before the mission: heartbeat, health/pre-arm, parameters, mode, arm, take off to
+    the agent's start point. Each step has a timeout and a clear error (``FlightError``)."""
+    link, i, m = agent.link, agent.i, agent.m
+    t0 = time.time()
+    print(f"agent {i}: connecting to the flight controller", flush=True)
+    link.connect(connect_s)
+    print(f"agent {i}: heartbeat after {time.time() - t0:.1f} s; waiting for EKF, GPS and pre-arm checks", flush=True)
+    link.prepare(ready_s)
+    if stop["flag"]:
+        raise KeyboardInterrupt
+    print(f"agent {i}: ready to arm after {time.time() - t0:.1f} s; arming, taking off to {-m.start_pos[i, 2]:.1f} m", flush=True)
+    link.takeoff(m.start_pos[i], float(m.yaw[i]), takeoff_s)
+    agent._event("airborne", after_s=round(time.time() - t0, 1))
+    print(f"agent {i}: airborne after {time.time() - t0:.1f} s", flush=True)
+
+
+def fly_finish(agent: Agent, timeout_s: float) -> None:
+    """End of the mission: LAND (unless a pilot or the autopilot has the vehicle) and wait until disarmed."""
+    link, i = agent.link, agent.i
+    if agent.vehicle_stale and link.status().state_age_s > agent.opt.vehicle_lost_s:
+        agent._event("vehicle_end", landed=None, reason="vehicle lost")
+        print(f"agent {i}: end of mission: the flight controller is lost (no state), nothing to land", flush=True)
+        return
+    if agent.commanding and agent.mode != Mode.LANDED:
+        agent.set_mode(Mode.LANDING, "mission_end")
+    elif not agent.commanding:
+        print(
+            f"agent {i}: end of mission: the vehicle is not the agent's (mode {link.status().mode}); waiting for it to land",
+            flush=True,
+        )
+    ok = link.wait_landed(timeout_s) if hasattr(link, "wait_landed") else link.landed()
+    st = link.status()
+    agent._event("vehicle_end", landed=bool(ok), armed=st.armed, mode=st.mode)
+    print(f"agent {i}: end of mission: {'landed and disarmed' if ok else 'NOT landed/disarmed'} (mode {st.mode})", flush=True)
+    if ok and agent.mode != Mode.LANDED:
+        agent.set_mode(Mode.LANDED, "touchdown")
+        agent.publish_status(force=True)
+
+
+def _schedule_cut(agent: Agent, cut: tuple[float, float]) -> None:
+    import threading
+
+    t_cut, dur = cut
+    t0 = agent._start_time()
+
+    from encircle.flight.mavlink import MavlinkLink
+
+    link = agent.link
+    if not isinstance(link, MavlinkLink):
+        raise ValueError("--vehicle-cut needs a MAVLink vehicle")
+
+    def run() -> None:
+        time.sleep(max(0.0, t0 + t_cut - time.time()))
+        link.cut()
+        time.sleep(dur)
+        link.restore()
+
+    threading.Thread(target=run, daemon=True).start()
