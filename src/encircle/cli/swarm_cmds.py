@@ -225,6 +225,12 @@ def swarm_cmd(
     web_host: str = typer.Option(
         "127.0.0.1", "--web-host", help="address of the page; another than the loopback implies --secure (basic auth)"
     ),
+    vehicle: str = typer.Option(
+        "sim", "--vehicle", help="sim (each agent's own model) | ardupilot-sitl (one ArduCopter SITL per agent, docs/flight.md)"
+    ),
+    sitl_binary: Path | None = typer.Option(
+        None, "--sitl-binary", help="ArduCopter SITL binary (default ../shared/sitl/arducopter, $ENCIRCLE_SITL_BINARY, PATH)"
+    ),
 ):
     """A swarm over a real broker: mosquitto + ground station + one process per agent; same outputs as `run`."""
     from encircle.comms.broker import MosquittoNotFound, find_mosquitto
@@ -244,6 +250,15 @@ def swarm_cmd(
         faults = FaultPlan(loss, delay, jitter, parse_kill(kill), parse_outage(broker_outage), seed=scn.seed)
     except (ScenarioError, ValueError) as exc:
         _fail(str(exc))
+    if vehicle not in ("sim", "ardupilot-sitl"):
+        _fail(f"--vehicle {vehicle!r}: sim | ardupilot-sitl")
+    if vehicle == "ardupilot-sitl":
+        from encircle.swarm.sitl import SITL_MISSING, find_sitl_binary
+
+        if sitl_binary is not None and not sitl_binary.is_file():
+            _fail(f"--sitl-binary {sitl_binary}: no such file")
+        if find_sitl_binary(sitl_binary) is None:
+            _fail(SITL_MISSING, 3)
     if tls and not secure:
         secure = True
     ground_args = []
@@ -268,10 +283,12 @@ def swarm_cmd(
         animation=animation,
         ground_args=ground_args,
         agent_args=["--targets", targets] + (["--target-loss", repr(target_loss)] if target_loss else []),
+        vehicle=vehicle,
+        sitl_binary=str(sitl_binary) if sitl_binary else None,
     )
     cfg.on_event = _print_event
     typer.echo(
-        f"swarm {scn.name}: {len(scn.agents)} agents + ground station over mosquitto "
+        f"swarm {scn.name}: {len(scn.agents)} agents{' on ArduCopter SITL' if vehicle != 'sim' else ''} + ground station over mosquitto "
         f"({'lockstep' if lockstep else 'free-running 20 Hz'}{', secure' if secure else ''}{', TLS' if tls else ''})",
         err=True,
     )

@@ -151,17 +151,27 @@ def normalized_thrust(thrust_n: float, mass_kg: float, hover: float) -> float:
     return float(min(1.0, max(0.0, thrust_n / (mass_kg * GRAVITY) * hover)))
 
 
-def attitude_target_fields(cmd: Command, mass_kg: float, hover: float) -> dict:
-    """The SET_ATTITUDE_TARGET fields of the law's command (M = 1)."""
+def attitude_target_fields(
+    cmd: Command, mass_kg: float, hover: float, tilt_cos: float | None = None, min_cos: float = 0.5
+) -> dict:
+    """The SET_ATTITUDE_TARGET fields of the law's command (M = 1): Eq. 36's attitude and thrust.
+
+    ``tilt_cos`` (cos φ cos θ of the vehicle's *measured* attitude): the thrust is the one whose vertical
+    component is the law's, ``m (g − U_d) / (cos φ cos θ)`` (``min_cos`` bounds the division) — equal to
+    Eq. 36's ``T`` once the attitude is reached; while the autopilot's attitude loop lags a fast-changing
+    command it keeps the vertical acceleration the law asked for instead of climbing or sinking."""
     sp = cmd.setpoint
     q = euler_to_quaternion(float(sp.roll[0]), float(sp.pitch[0]), float(sp.yaw[0]))
+    thrust = float(sp.thrust[0])
+    if tilt_cos is not None:
+        thrust = mass_kg * (GRAVITY - float(sp.accel[0, 2])) / max(float(tilt_cos), min_cos)
     return {
         "type_mask": ATTITUDE_TYPE_MASK,
         "q": [float(c) for c in q],
         "body_roll_rate": 0.0,
         "body_pitch_rate": 0.0,
         "body_yaw_rate": 0.0,
-        "thrust": normalized_thrust(float(sp.thrust[0]), mass_kg, hover),
+        "thrust": normalized_thrust(thrust, mass_kg, hover),
     }
 
 
@@ -235,6 +245,7 @@ class MavlinkLink:
         command: str = "attitude",
         mass_kg: float = 1.0,
         max_tilt_deg: float = 35.0,
+        tilt_compensation: bool = True,
         source_system: int = 245,
         clock=time.time,
         link_timeout_s: float = 1.5,
@@ -250,6 +261,7 @@ class MavlinkLink:
         self.url, self.origin, self.name, self.command = url, origin, name, command
         self.mass = float(mass_kg)
         self.max_tilt_deg = float(max_tilt_deg)
+        self.tilt_compensation = bool(tilt_compensation)
         self.source_system = int(source_system)
         self.clock = clock
         self.link_timeout_s, self.max_extrapolate_s = link_timeout_s, max_extrapolate_s
@@ -766,7 +778,8 @@ class MavlinkLink:
         """The pymavlink sender and its arguments after ``time_boot_ms`` for the law's command."""
         ts, tc = self.target_system, self.target_component
         if self.command == "attitude":
-            f = attitude_target_fields(cmd, self.mass, self.hover)
+            cos_tilt = math.cos(self._euler[0]) * math.cos(self._euler[1]) if self.tilt_compensation else None
+            f = attitude_target_fields(cmd, self.mass, self.hover, cos_tilt, math.cos(math.radians(self.max_tilt_deg)))
             return "set_attitude_target_send", (ts, tc, f["type_mask"], f["q"], 0.0, 0.0, 0.0, f["thrust"])
         f = accel_target_fields(cmd)
         return "set_position_target_local_ned_send", (

@@ -151,7 +151,9 @@ class AgentOptions:
     max_state_age_s: float = 1.0  # validator: older messages are rejected as stale
     seed_offset: int = 1000
     vehicle_stale_s: float = 1.0  # a flight controller's state older than this: not published, hold (autopilot's mode)
-    vehicle_lost_s: float = 3.0  # ... stale this long: the vehicle is lost (EMERGENCY, status VEHICLE_LOST), never commanded again
+    vehicle_lost_s: float = (
+        3.0  # ... stale this long: the vehicle is lost (EMERGENCY, status VEHICLE_LOST), never commanded again
+    )
 
 
 def agent_neighbours(m: Mission, i: int, scope: str = "swarm") -> list[int]:

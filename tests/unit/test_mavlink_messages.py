@@ -1,0 +1,192 @@
+"""The MAVLink messages the bridge sends, encoded and decoded with pymavlink, against ArduPilot's and PX4's
+documented expectations (PX4 has no SITL here: this is its test, at the message level; ArduCopter's
+behaviour on these messages is tested with the real SITL in tests/integration/test_sitl.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink2
+
+from encircle.comms.messages import StateMessage
+from encircle.control.attitude import accel_to_attitude
+from encircle.control.law import Command
+from encircle.flight.mavlink import (
+    ACCEL_TYPE_MASK,
+    ATTITUDE_TYPE_MASK,
+    COPTER_MODES,
+    MAV_FRAME_LOCAL_NED,
+    ArduPilotLink,
+    PX4Link,
+    _Sample,
+    accel_target_fields,
+    attitude_target_fields,
+    euler_to_quaternion,
+    normalized_thrust,
+    px4_custom_mode,
+    quaternion_to_euler,
+)
+from encircle.geodesy import DEFAULT_ORIGIN, geodetic_to_ned
+
+G = 9.80665
+
+
+class _Wire:
+    """A pymavlink encoder writing into a byte buffer, and a decoder for what it wrote."""
+
+    def __init__(self):
+        self.buf = bytearray()
+        self.tx = mavlink2.MAVLink(self, srcSystem=245, srcComponent=191)
+        self.rx = mavlink2.MAVLink(None)
+
+    def write(self, b):
+        self.buf += b
+
+    def decode(self):
+        msgs = self.rx.parse_buffer(bytes(self.buf)) or []
+        self.buf.clear()
+        return msgs
+
+
+def _command(U, yaw=0.3, mass=1.5):
+    sp = accel_to_attitude(np.asarray(U, float).reshape(1, 3), np.array([yaw]), mass, np.deg2rad(35.0))
+    return Command(sp, np.zeros(1, np.int8))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(-1.2, 1.2),
+    st.floats(-1.2, 1.2),
+    st.floats(-math.pi + 1e-3, math.pi - 1e-3),
+)
+def test_quaternion_is_the_zyx_attitude(roll, pitch, yaw):
+    q = euler_to_quaternion(roll, pitch, yaw)
+    assert abs(np.linalg.norm(q) - 1.0) < 1e-12
+    np.testing.assert_allclose(quaternion_to_euler(q), (roll, pitch, yaw), atol=1e-9)
+    # the quaternion's rotation is the ZYX rotation matrix of the frames module (body -> NED)
+    from encircle.frames import rotation_body_to_world
+
+    w, x, y, z = q
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    np.testing.assert_allclose(R, rotation_body_to_world(np.array([[roll, pitch, yaw]]))[0], atol=1e-9)
+
+
+def test_thrust_normalized_by_hover():
+    assert normalized_thrust(1.5 * G, 1.5, 0.37) == pytest.approx(0.37)  # hover thrust holds altitude
+    assert normalized_thrust(2 * 1.5 * G, 1.5, 0.37) == pytest.approx(0.74)
+    assert normalized_thrust(1e6, 1.5, 0.37) == 1.0 and normalized_thrust(-1.0, 1.5, 0.37) == 0.0
+
+
+@pytest.mark.parametrize("U", [[0.0, 0.0, 0.0], [2.0, -1.0, 0.5], [-3.0, 2.0, -1.0]])
+def test_set_attitude_target_encodes_eq36(U):
+    """ArduCopter (GUIDED, GUID_OPTIONS bit 3) and PX4 (OFFBOARD) read the same fields: the quaternion of
+    Eq. 36's roll/pitch/yaw, body rates ignored (type mask bits 0-2), thrust normalized to [0, 1]."""
+    cmd = _command(U)
+    f = attitude_target_fields(cmd, 1.5, 0.37)
+    w = _Wire()
+    w.tx.set_attitude_target_send(1234, 1, 1, f["type_mask"], f["q"], 0, 0, 0, f["thrust"])
+    (m,) = w.decode()
+    assert m.get_type() == "SET_ATTITUDE_TARGET" and m.type_mask == ATTITUDE_TYPE_MASK == 7
+    sp = cmd.setpoint
+    np.testing.assert_allclose(quaternion_to_euler(m.q), (sp.roll[0], sp.pitch[0], sp.yaw[0]), atol=1e-6)
+    assert m.thrust == pytest.approx(sp.thrust[0] / (1.5 * G) * 0.37, rel=1e-6)
+    assert 0.0 <= m.thrust <= 1.0
+    if U == [0.0, 0.0, 0.0]:
+        assert m.thrust == pytest.approx(0.37, rel=1e-6) and abs(quaternion_to_euler(m.q)[0]) < 1e-9
+
+
+def test_tilt_compensated_thrust_keeps_the_vertical_acceleration():
+    """With the measured tilt equal to the commanded one the thrust is Eq. 36's; with a lagging (smaller)
+    tilt it is smaller, so that its vertical component stays m (g − U_d)."""
+    cmd = _command([3.0, -2.0, 0.5])
+    sp = cmd.setpoint
+    reached = math.cos(sp.roll[0]) * math.cos(sp.pitch[0])
+    assert attitude_target_fields(cmd, 1.5, 0.37, reached)["thrust"] == pytest.approx(
+        attitude_target_fields(cmd, 1.5, 0.37)["thrust"]
+    )
+    level = attitude_target_fields(cmd, 1.5, 0.37, 1.0)["thrust"]
+    assert level == pytest.approx((G - sp.accel[0, 2]) / G * 0.37)
+    assert level < attitude_target_fields(cmd, 1.5, 0.37)["thrust"]
+    assert attitude_target_fields(cmd, 1.5, 0.37, 0.01, min_cos=0.5)["thrust"] == pytest.approx(2 * level)  # bounded
+
+
+def test_set_position_target_carries_the_limited_acceleration():
+    """Acceleration set-point: LOCAL_NED frame, position/velocity/yaw-rate ignored (ArduCopter GUIDED and
+    PX4 OFFBOARD both accept acceleration-only targets), the limited U in afx/afy/afz (NED), yaw held."""
+    cmd = _command([2.0, -1.0, 0.5], yaw=0.7)
+    f = accel_target_fields(cmd)
+    w = _Wire()
+    w.tx.set_position_target_local_ned_send(
+        99, 1, 1, f["coordinate_frame"], f["type_mask"], 0, 0, 0, 0, 0, 0, f["afx"], f["afy"], f["afz"], f["yaw"], 0
+    )
+    (m,) = w.decode()
+    assert m.coordinate_frame == MAV_FRAME_LOCAL_NED == 1
+    assert m.type_mask == ACCEL_TYPE_MASK == 0x83F
+    assert m.type_mask & 0b111 == 0b111 and m.type_mask & 0b111000 == 0b111000  # position, velocity ignored
+    assert not m.type_mask & 0b111000000 and not m.type_mask & 0x200  # acceleration used, not as force
+    assert not m.type_mask & 0x400 and m.type_mask & 0x800  # yaw used, yaw rate ignored
+    np.testing.assert_allclose([m.afx, m.afy, m.afz], cmd.setpoint.accel[0], rtol=1e-6)
+    assert m.yaw == pytest.approx(0.7)
+
+
+def test_px4_custom_modes():
+    """PX4 custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h)."""
+    assert px4_custom_mode("OFFBOARD") == 6 << 16 == 393216
+    assert px4_custom_mode("AUTO.LAND") == (4 << 16) | (6 << 24)
+    assert px4_custom_mode("AUTO.RTL") == (4 << 16) | (5 << 24)
+    assert px4_custom_mode("AUTO.LOITER") == (4 << 16) | (3 << 24)
+    link = PX4Link("udp:127.0.0.1:1", DEFAULT_ORIGIN)
+    assert (link.guided_mode, link.land_mode, link.rtl_mode, link.hold_mode) == (
+        "OFFBOARD",
+        "AUTO.LAND",
+        "AUTO.RTL",
+        "AUTO.LOITER",
+    )
+    assert link.mode_name(393216) == "OFFBOARD" and link.bridge_params() == {"COM_OF_LOSS_T": 1.0}
+    w = _Wire()
+    w.tx.set_mode_send(1, 1, link.mode_number("OFFBOARD"))  # base_mode MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    (m,) = w.decode()
+    assert m.base_mode == 1 and m.custom_mode >> 16 & 0xFF == 6
+
+
+def test_ardupilot_modes_and_bridge_parameters():
+    assert COPTER_MODES["GUIDED"] == 4 and COPTER_MODES["LAND"] == 9 and COPTER_MODES["RTL"] == 6 and COPTER_MODES["BRAKE"] == 17
+    att = ArduPilotLink("tcp:127.0.0.1:1", DEFAULT_ORIGIN, command="attitude")
+    acc = ArduPilotLink("tcp:127.0.0.1:1", DEFAULT_ORIGIN, command="acceleration")
+    assert att.bridge_params()["GUID_OPTIONS"] == 8.0 and "GUID_OPTIONS" not in acc.bridge_params()
+    assert att.bridge_params()["FS_GCS_ENABLE"] == 5  # the GCS failsafe lands where it is
+    with pytest.raises(ValueError, match="attitude | acceleration"):
+        ArduPilotLink("tcp:127.0.0.1:1", DEFAULT_ORIGIN, command="velocity")
+
+
+def test_own_state_uses_the_mqtt_geodesy_and_compensates_latency():
+    """GLOBAL_POSITION_INT -> NED about the scenario origin with the same pymap3d conversion as the STATE
+    messages; the newest sample is extrapolated by its velocity to the time asked for."""
+    link = ArduPilotLink("tcp:127.0.0.1:1", DEFAULT_ORIGIN)
+    p = np.array([3.0, -4.0, -5.0])
+    msg = StateMessage.from_ned(
+        0, 0, 0.0, p, (1.0, 0.0, 0.0), (DEFAULT_ORIGIN.lat0_deg, DEFAULT_ORIGIN.lon0_deg, DEFAULT_ORIGIN.alt0_m)
+    )
+    w = _Wire()
+    w.tx.global_position_int_send(
+        10_000, round(msg.lat_deg * 1e7), round(msg.lon_deg * 1e7), round(msg.alt_m * 1e3), 5000, 100, 0, 0, 0
+    )
+    (g,) = w.decode()
+    ned = geodetic_to_ned(np.array([g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3]), DEFAULT_ORIGIN)
+    np.testing.assert_allclose(ned, p, atol=0.02)  # 1e-7 deg ~ 1 cm
+    link._offset = 1000.0  # agent clock = boot time + 1000 s
+    link._pos = _Sample(10.0, 1010.05, ned, np.array([1.0, 0.0, 0.0]))
+    fix = link.own_state(1010.2)
+    np.testing.assert_allclose(fix.pos, p + [0.2, 0, 0], atol=0.02)
+    assert link.state_age(1010.2) == pytest.approx(0.2)
+    assert np.allclose(link.own_state(1020.0).pos, p + [link.max_extrapolate_s, 0, 0], atol=0.02)  # capped
