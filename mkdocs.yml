@@ -62,6 +62,7 @@ nav:
   - Perception: perception.md
   - Swarm over MQTT: swarm.md
   - Ground station in the browser: web.md
+  - Flight controllers (MAVLink, SITL): flight.md
   - Performance:
       - performance.md
       - Bench table: bench/bench.md
