@@ -999,6 +999,7 @@ class Agent:
             "final_mode": self.mode.name,
             "overruns": self.overruns,
             "resends": self.resends,
+            "deadlock": self.law.deadlock.counters() if self.law.deadlock is not None else None,
             "accepted": self.validator.accepted,
             "rejected": {r.value: n for r, n in self.validator.rejections.items()},
             "max_used_age_s": float(np.nanmax(self.log.max_age)) if np.isfinite(self.log.max_age).any() else None,

@@ -600,6 +600,13 @@ class _SwarmSession:
             if result["completed_as_planned"]:
                 result.update(exit_code=1, completed_as_planned=False)
         metrics["swarm"].update(swarm)
+        if metrics.get("deadlock", {}).get("enabled"):  # each agent counted its own firings (control/deadlock.py)
+            per = [a.get("deadlock") or {} for a in metrics["swarm"]["agents"].values()]
+            metrics["deadlock"].update(
+                events=sum(d.get("events", 0) for d in per),
+                agents=sum(d.get("events", 0) > 0 for d in per),
+                bias_agent_s=round(sum(d.get("bias_agent_s", 0.0) for d in per), 6),
+            )
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
         self._keep_run_files(cfg.keep_run_files)
         return metrics
@@ -670,7 +677,7 @@ def _agent_summaries(logs: Path, n: int) -> dict:
         if p.exists():
             s = json.loads(p.read_text())
             out[s["agent"]] = {
-                k: s.get(k) for k in ("final_mode", "overruns", "resends", "accepted", "rejected", "max_used_age_s")
+                k: s.get(k) for k in ("final_mode", "overruns", "resends", "accepted", "rejected", "max_used_age_s", "deadlock")
             }
             out[s["agent"]]["events"] = [
                 e
