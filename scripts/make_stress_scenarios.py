@@ -131,7 +131,12 @@ def grid_groups(tag: str, cap: float, rows: int = 10, cols: int = 16, groups: in
         for g in range(groups)
     ]
     d["groups"] = [
-        {"id": f"G{g}", "target": f"T{g}", "agents": [a["id"] for k, a in enumerate(agents) if k % groups == g], "topology": "ring"}
+        {
+            "id": f"G{g}",
+            "target": f"T{g}",
+            "agents": [a["id"] for k, a in enumerate(agents) if k % groups == g],
+            "topology": "ring",
+        }
         for g in range(groups)
     ]
     forms = {f"G{g}": {"type": "circle", "radius_m": r_f} for g in range(groups)}

@@ -119,6 +119,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results/stress"), help="output folder")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="PATH=VALUE override for every trial")
     ap.add_argument("--readme", action="store_true", help="put the summary table into README.md")
+    ap.add_argument(
+        "--also",
+        type=Path,
+        action="append",
+        default=[],
+        help="the OUT folder of an earlier run whose arms join the tables (same scenarios and seeds; repeatable)",
+    )
     args = ap.parse_args(argv)
 
     import yaml
@@ -145,6 +152,12 @@ def main(argv: list[str] | None = None) -> int:
         agg = aggregate({name: res["rows"]}, arms)
         worst = ", ".join(f"{a}: {agg[a]['below_rs']}" for a in arms)
         print(f"[{i + 1}/{len(names)}] {name}: {time.time() - t1:.0f} s; pair-periods < Rs {worst}", flush=True)
+    for folder in args.also:
+        for name in names:
+            earlier = read_rows(folder / name / "trials.csv")
+            per_scenario[name] = [r for r in earlier if r["arm"] not in arms] + per_scenario[name]
+            arms_earlier = [r["arm"] for r in earlier if r["arm"] not in arms]
+            arms = list(dict.fromkeys(arms_earlier)) + arms
     agg = aggregate(per_scenario, arms)
     wall, cpu = time.time() - t0, _cpu() - c0
     load = os.getloadavg()
@@ -153,7 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{'; safety ' + ', '.join(safety) if safety else ''}), rigid-body model, default noise; "
         f"{wall / 60:.1f} min wall, {cpu / 60:.1f} CPU-min, load {load[0]:.1f} "
         f"(`python scripts/stress_table.py --trials {args.trials} --methods {','.join(methods)}"
-        f"{' --safety ' + ','.join(safety) if safety else ''}`)."
+        f"{' --safety ' + ','.join(safety) if safety else ''}`)"
+        + "".join(f"; with the arms of an earlier run, {f}" for f in args.also)
+        + "."
     )
     table = summary_table(agg, len(names), args.trials)
     md = [
@@ -174,6 +189,25 @@ def main(argv: list[str] | None = None) -> int:
         update_readme(table, note)
         print("updated README.md")
     return 0
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a comparison's ``trials.csv`` with their numbers (empty cells: None)."""
+    import csv
+
+    def value(v: str):
+        if v == "":
+            return None
+        try:
+            return float(v) if any(c in v for c in ".eE") or v in ("inf", "nan") else int(v)
+        except ValueError:
+            return v
+
+    with path.open(newline="") as f:
+        rows = [{k: value(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    for r in rows:
+        r["arm"], r["method"], r["safety"] = str(r["arm"]), str(r["method"]), str(r["safety"] or "")
+    return rows
 
 
 def _cpu() -> float:

@@ -40,6 +40,7 @@ TESTED = ["encirclement_time_s", "max_tracking_error_m", "min_distance_m", "cont
 
 #: what a stress comparison adds to the rows and tables of :data:`METRICS` (docs/results.md, "Stress scenarios")
 STRESS_METRICS = [
+    ("final_max_tracking_error_m", "final max tracking error (m)"),
     ("contacts", "contact events"),
     ("deadlock_events", "deadlock events"),
     ("interventions", "interventions"),
@@ -66,6 +67,7 @@ def run_arm(args) -> tuple[dict, dict | None]:
         "safety": safety or "",
         **{k2: v for k2, v in row.items() if k2 != "method"},
     }
+    row["final_max_tracking_error_m"] = m.get("final_max_tracking_error_m")
     row["contacts"] = m.get("contacts")
     row["deadlock_events"] = m.get("deadlock", {}).get("events", 0)
     row["interventions"] = interventions(m)
@@ -73,12 +75,16 @@ def run_arm(args) -> tuple[dict, dict | None]:
 
 
 def interventions(m: dict) -> int | None:
-    """The safety layer's intervention count in a run's metrics (``safety.interventions``, or the
-    avoidance section's ``interventions``); None where the run has no safety layer that counts them."""
-    for sec in ("safety", "avoidance"):
+    """The safety layer's intervention count in a run's metrics (the avoidance section's
+    ``safety_interventions``, or an ``interventions`` count in ``safety`` or ``avoidance``); None where the
+    run has no safety layer that counts them."""
+    for sec in ("avoidance", "safety"):
         v = m.get(sec)
-        if isinstance(v, dict) and isinstance(v.get("interventions"), (int, float)):
-            return int(v["interventions"])
+        if not isinstance(v, dict):
+            continue
+        for key in ("safety_interventions", "interventions"):
+            if isinstance(v.get(key), (int, float)) and not isinstance(v.get(key), bool):
+                return int(v[key])
     return None
 
 
@@ -175,7 +181,7 @@ def summarize(rows: list[dict], arms: list[str]) -> dict[str, dict[str, Any]]:
         summary[m]["encircled_trials"] = sum(r["encirclement_time_s"] is not None for r in rs)
         dist = [r["min_distance_m"] for r in rs if r["min_distance_m"] is not None]
         summary[m]["min_distance_m"]["min"] = min(dist) if dist else None
-        for key in ("collisions", *(k for k, _ in STRESS_METRICS)):
+        for key in ("collisions", "contacts", "deadlock_events", "interventions"):
             vals = [r[key] for r in rs if r.get(key) is not None]
             if key in summary[m]:
                 summary[m][key]["total"] = sum(vals) if vals else None
