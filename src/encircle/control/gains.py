@@ -61,7 +61,27 @@ def algebraic_connectivity(Lf: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(0.5 * (Lf + Lf.T)).min())
 
 
+_DESIGNS: dict[tuple, GainDesign] = {}  # design_gains' results by (L_f bytes, shape, η, τ, margin)
+_DESIGNS_MAX = 1024
+
+
 def design_gains(Lf: np.ndarray, eta: float = 1.0, tau: float | None = None, tau_margin: float = 1.2) -> GainDesign:
+    """:func:`_design_gains`, remembered by its exact inputs: a swarm of many groups with the same
+    topology (5,000 rings of 20) designs once, not once per group (and again in the scenario check)."""
+    L = np.ascontiguousarray(Lf, dtype=float)
+    key = (L.tobytes(), L.shape, float(eta), None if tau is None else float(tau), float(tau_margin))
+    d = _DESIGNS.get(key)
+    if d is None:
+        d = _design_gains(L, eta, tau, tau_margin)
+        d.P.setflags(write=False)  # shared between the callers that ask for the same design
+        d.eigenvalues.setflags(write=False)
+        if len(_DESIGNS) >= _DESIGNS_MAX:
+            _DESIGNS.clear()
+        _DESIGNS[key] = d
+    return d
+
+
+def _design_gains(Lf: np.ndarray, eta: float = 1.0, tau: float | None = None, tau_margin: float = 1.2) -> GainDesign:
     """Solve the corrected Theorem-2 condition for μ = [k_p, k_v] and verify the decay rate η/2.
 
     ``tau`` defaults to ``tau_margin / (2 φ)`` (1.2 times the bound). When ``φ ≤ 0`` (possible for

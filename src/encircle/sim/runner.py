@@ -11,7 +11,12 @@
 6. **record** — the distance check of the true state (full rate) and the log row (log rate);
 7. **vehicle** — the vehicle model advances one period.
 
-The per-period path has no Python loop over agents or pairs (only over groups and targets).
+The per-period path has no Python loop over agents, pairs, groups or targets: the targets' states and
+headings come from :class:`~encircle.sim.targets.TargetSet` (one numpy pass per kind of trajectory), the
+formation offsets of every group from :class:`~encircle.sim.slots.SlotBook` (slot-indexed arrays), the
+metrics from the :class:`~encircle.sim.recorder.Recorder` (swarm-wide arrays). Per-group Python work is
+left only at a phase start (the phase's tables, the optimal assignment's solver per group) and in the
+reconnaissance loop (per detection).
 """
 
 from __future__ import annotations
@@ -30,9 +35,10 @@ from encircle.sim.mission import Mission, build_mission
 from encircle.sim.recorder import Recorder
 from encircle.sim.sensors import OwnStateSensor
 from encircle.sim.slots import SlotBook
-from encircle.sim.targets import TargetTruth
+from encircle.sim.targets import TargetSet, TargetTruth
 
-#: ``target_estimator(t, state, truth_states) -> (chi_p, chi_v, chi_a)``, each ``(N, 3)``
+#: ``target_estimator(t, state, truth_states) -> (chi_p, chi_v, chi_a)``, each ``(N, 3)``; ``truth_states``
+#: is one ``(p, v, a)`` per target
 TargetEstimator = Callable[[float, SwarmState, list], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
@@ -51,7 +57,6 @@ class References:
         self.hold_pos, self.hold_vel = m.start_pos.copy(), np.zeros_like(m.start_pos)
         self.tracking = m.hunter.copy()
         self.perception = None
-        self.last_heading = [tr.initial_heading for tr in m.targets]
         if scn.perception is not None:
             from encircle.sim.perception_loop import PerceptionLoop
 
@@ -68,11 +73,9 @@ class References:
 
     def _perceive(self, k, t, state, truth, p_meas) -> TargetRef | None:
         m = self.m
-        for ti, tr in enumerate(m.targets):
-            self.last_heading[ti] = tr.heading(t, self.last_heading[ti])[0]
         loop = self.perception
-        assert loop is not None  # called only with a perception section
-        e_p, e_v, e_a, have, ref_p, ref_v = loop.step(k, t, state, truth.states, list(self.last_heading))
+        assert loop is not None and truth.psi is not None  # called only with a perception section, on TargetSet.at
+        e_p, e_v, e_a, have, ref_p, ref_v = loop.step(k, t, state, truth.states, list(truth.psi))
         recon = ~m.hunter
         self.hold_pos[recon], self.hold_vel[recon] = ref_p[recon], ref_v[recon]
         if not loop.cfg.hunters_use_estimate:  # the scenario's perception section
@@ -105,13 +108,14 @@ def simulate(
     state = SwarmState.at_rest(m.start_pos, m.yaw)
     if initial_velocity is not None:
         state.vel[:] = initial_velocity
+    targets = TargetSet(m.targets)
     m.vehicle.reset()
     for k in range(K):
         t = k * T
-        truth = TargetTruth.at(m.targets, t)  # 1
+        truth = targets.at(t, book.last_heading)  # 1
         p_meas, v_meas, _ = sensor.measure(state.pos, state.vel, state.euler)  # 2
         target, hold = refs(k, t, state, truth, p_meas)  # 3
-        formation = book.offsets(t, truth.states, p_meas)  # 4
+        formation = book.offsets(t, truth, p_meas)  # 4
         c0 = time.perf_counter()  # 5
         x = LawInputs(OwnState(p_meas, v_meas), formation, target, gains, edges, hold, m.yaw)
         cmd = command_step(law, x, book.speed_cap())

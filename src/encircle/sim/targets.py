@@ -153,18 +153,184 @@ class SmoothRandom(Trajectory):
         return _v3(p), _v3(v), _v3(a)
 
 
+class TargetSet:
+    """The M trajectories of a mission evaluated together: :meth:`at` gives every target's state and
+    heading at t as ``(M, 3)`` / ``(M,)`` arrays, each built-in kind (static, constant velocity, circle,
+    waypoints, smooth random) computed for all its targets at once — no Python loop over targets per call.
+    Same formulas, in the same order, as each trajectory's ``state`` / ``heading`` (tests hold them equal);
+    a trajectory of another class is evaluated by its own ``state``."""
+
+    def __init__(self, targets: list[Trajectory]):
+        self.targets = list(targets)
+        self.m = len(self.targets)
+        self.initial_heading = np.array([tr.initial_heading for tr in self.targets], dtype=float)
+        kinds: dict[type, list[int]] = {}
+        for i, tr in enumerate(self.targets):
+            kinds.setdefault(type(tr) if type(tr) in _VECTORIZED else Trajectory, []).append(i)
+        self._parts = [
+            (np.array(idx, dtype=np.intp), _VECTORIZED.get(k, _Other)([self.targets[i] for i in idx])) for k, idx in kinds.items()
+        ]
+
+    def states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, v, a)``, each ``(M, 3)``, at t."""
+        p, v, a = np.zeros((self.m, 3)), np.zeros((self.m, 3)), np.zeros((self.m, 3))
+        for idx, part in self._parts:  # one entry per kind of trajectory, not per target
+            p[idx], v[idx], a[idx] = part.state(t)
+        return p, v, a
+
+    def at(self, t: float, last_heading: np.ndarray | None = None) -> TargetTruth:
+        """The true states at t and the headings ``(ψ_T, ψ̇_T)`` (:meth:`Trajectory.heading`: a target at
+        rest keeps ``last_heading``, or its initial heading)."""
+        p, v, a = self.states(t)
+        last = self.initial_heading if last_heading is None else np.asarray(last_heading, dtype=float)
+        sp2 = v[:, 0] ** 2 + v[:, 1] ** 2
+        moving = sp2 >= 1e-6
+        with np.errstate(divide="ignore", invalid="ignore"):
+            psi = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), last)
+            psi_dot = np.where(moving, (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / sp2, 0.0)
+        return TargetTruth(p, v, a, psi, psi_dot)
+
+
+def _stack3(rows) -> np.ndarray:
+    return np.array([_v3(r) for r in rows], dtype=float).reshape(-1, 3)
+
+
+class _Static:
+    def __init__(self, trs: list[Static]):
+        self.p = _stack3([tr.position for tr in trs])
+
+    def state(self, t):
+        z = np.zeros_like(self.p)
+        return self.p, z, z
+
+
+class _ConstantVelocity:
+    def __init__(self, trs: list[ConstantVelocity]):
+        self.start = _stack3([tr.start for tr in trs])
+        self.vel = _stack3([tr.velocity for tr in trs])
+        self.t0 = np.array([tr.t0 for tr in trs], dtype=float)
+
+    def state(self, t):
+        tt = np.maximum(t - self.t0, 0.0)[:, None]
+        v = np.where((t >= self.t0)[:, None], self.vel, 0.0)
+        return self.start + self.vel * tt, v, np.zeros_like(v)
+
+
+class _Circle:
+    def __init__(self, trs: list[Circle]):
+        self.c = _stack3([tr.center for tr in trs])
+        self.r = np.array([tr.radius for tr in trs], dtype=float)
+        s = np.array([-1.0 if tr.clockwise else 1.0 for tr in trs])
+        self.w = -s * np.array([tr.speed for tr in trs], dtype=float) / self.r
+        self.phase = np.array([tr.phase for tr in trs], dtype=float)
+
+    def state(self, t):
+        ang = self.phase + self.w * t
+        cs, sn = np.cos(ang), np.sin(ang)
+        z = np.zeros_like(ang)
+        p = self.c + self.r[:, None] * np.stack([cs, sn, z], axis=1)
+        v = (self.r * self.w)[:, None] * np.stack([-sn, cs, z], axis=1)
+        a = (-self.r * self.w * self.w)[:, None] * np.stack([cs, sn, z], axis=1)
+        return p, v, a
+
+
+class _Waypoints:
+    """Paths of different lengths padded to the longest (cumulative lengths padded with +inf)."""
+
+    def __init__(self, trs: list[Waypoints]):
+        n = max(len(tr._pts) for tr in trs)
+        self.pts = np.zeros((len(trs), n, 2))
+        self.cum = np.full((len(trs), n), np.inf)
+        self.npts = np.array([len(tr._pts) for tr in trs])
+        for k, tr in enumerate(trs):
+            self.pts[k, : len(tr._pts)] = tr._pts
+            self.cum[k, : len(tr._pts)] = tr._cum
+        self.total = self.cum[np.arange(len(trs)), self.npts - 1]
+        self.speed = np.array([tr.speed for tr in trs], dtype=float)
+        self.loop = np.array([tr.loop for tr in trs], dtype=bool)
+        self.t0 = np.array([tr.t0 for tr in trs], dtype=float)
+
+    def state(self, t):
+        rows = np.arange(len(self.speed))
+        s = np.maximum(t - self.t0, 0.0) * self.speed
+        moving = t >= self.t0
+        s = np.where(self.loop, np.mod(s, self.total), s)
+        done = ~self.loop & (s >= self.total)
+        k = np.clip((self.cum <= s[:, None]).sum(axis=1) - 1, 0, self.npts - 2)
+        p0, p1 = self.pts[rows, k], self.pts[rows, k + 1]
+        d = p1 - p0
+        L = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = d / L[:, None]
+        p = p0 + u * (s - self.cum[rows, k])[:, None]
+        v = np.where((moving & ~done)[:, None], u * self.speed[:, None], 0.0)
+        last = self.pts[rows, self.npts - 1]
+        p = np.where(done[:, None], last, p)
+        z = np.zeros((len(rows), 1))
+        return np.hstack([p, z]), np.hstack([v, z]), np.zeros((len(rows), 3))
+
+
+class _SmoothRandom:
+    """Modes padded to the largest ``n_modes`` with zero amplitude (a zero term adds exactly nothing)."""
+
+    def __init__(self, trs: list[SmoothRandom]):
+        K = max(tr.n_modes for tr in trs)
+        M = len(trs)
+        self.w, self.ph, self.A = np.ones((M, K, 2)), np.zeros((M, K, 2)), np.zeros((M, K, 2))
+        for j, tr in enumerate(trs):
+            n = tr.n_modes
+            self.w[j, :n], self.ph[j, :n], self.A[j, :n] = tr._w, tr._ph, tr._A
+        self.start = _stack3([tr.start for tr in trs])[:, :2]
+        self.mean = _stack3([tr.mean_velocity for tr in trs])[:, :2]
+        self.sin_ph = np.sin(self.ph)
+        self.Aw, self.Aw2 = self.A * self.w, -self.A * self.w**2
+
+    def state(self, t):
+        arg = self.w * t + self.ph
+        sn, cs = np.sin(arg), np.cos(arg)
+        z = np.zeros((len(self.start), 1))
+        p = self.start + self.mean * t + (self.A * (sn - self.sin_ph)).sum(1)
+        v = self.mean + (self.Aw * cs).sum(1)
+        a = (self.Aw2 * sn).sum(1)
+        return np.hstack([p, z]), np.hstack([v, z]), np.hstack([a, z])
+
+
+class _Other:
+    """Any other :class:`Trajectory`: its own ``state``, target by target."""
+
+    def __init__(self, trs: list[Trajectory]):
+        self.trs = trs
+
+    def state(self, t):
+        states = [tr.state(t) for tr in self.trs]
+        return tuple(np.array([s[i] for s in states], dtype=float).reshape(-1, 3) for i in range(3))
+
+
+_VECTORIZED: dict[type, type] = {
+    Static: _Static,
+    ConstantVelocity: _ConstantVelocity,
+    Circle: _Circle,
+    Waypoints: _Waypoints,
+    SmoothRandom: _SmoothRandom,
+}
+
+
 @dataclass(frozen=True)
 class TargetTruth:
-    """The true states of the M targets at one time: ``states`` as the trajectories give them (one
-    ``(p, v, a)`` per target) and the same stacked as ``p``, ``v``, ``a`` ``(M, 3)``."""
+    """The true states of the M targets at one time, stacked as ``p``, ``v``, ``a`` ``(M, 3)``, with the
+    headings ``psi``, ``psi_dot`` ``(M,)`` when they were computed (:meth:`TargetSet.at`); ``states`` gives
+    the same as one ``(p, v, a)`` per target (the trajectories' ``state`` form)."""
 
-    states: list
     p: np.ndarray
     v: np.ndarray
     a: np.ndarray
+    psi: np.ndarray | None = None
+    psi_dot: np.ndarray | None = None
+
+    @property
+    def states(self) -> list:
+        return [(self.p[i], self.v[i], self.a[i]) for i in range(len(self.p))]
 
     @staticmethod
     def at(targets: list[Trajectory], t: float) -> TargetTruth:
-        states = [tr.state(t) for tr in targets]
-        p, v, a = (np.array([s[i] for s in states]).reshape(-1, 3) for i in range(3))
-        return TargetTruth(states, p, v, a)
+        return TargetSet(targets).at(t)
