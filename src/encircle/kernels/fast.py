@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import os
 import time
 
+# numba's OpenMP threads wait passively (sleep) between parallel regions instead of spinning: on a shared
+# or oversubscribed machine a spinning waiter takes a core from the thread that does the serial work between
+# kernels (measured: a 10,000-agent period 15× slower under a load of 28 on 2 cores). Set before the OpenMP
+# runtime starts (the first parallel kernel); an explicit OMP_WAIT_POLICY is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
 import numpy as np
 
 from encircle.control.attitude import AttitudeSetpoint
@@ -22,18 +30,36 @@ from encircle.control.law import (
 from encircle.dynamics.base import StepInfo, SwarmState
 from encircle.dynamics.rigid_body import RigidBody, RigidBodyParams
 from encircle.frames import GRAVITY
-from encircle.kernels.attitude import finalize_kernel
-from encircle.kernels.consensus import consensus_kernel, nominal_kernel
+from encircle.kernels.attitude import finalize_kernel, finalize_kernel_parallel
+from encircle.kernels.consensus import consensus_kernel, nominal_kernel, nominal_kernel_parallel
 from encircle.kernels.hooke import (
     form_code,
     hooke_edges_kernel,
     hooke_list_kernel,
+    hooke_list_kernel_parallel,
     hooke_swarm_kernel,
     moved_more_than,
+    nearest_counts_kernel,
+    nearest_counts_kernel_parallel,
+    nearest_of_kernel,
     nearest_within_kernel,
     pairs_within_kernel,
+    pairs_within_kernel_parallel,
 )
-from encircle.kernels.rigid_body import rigid_body_kernel
+from encircle.kernels.rigid_body import rigid_body_kernel, rigid_body_kernel_parallel
+
+#: swarms of at least this many agents use the ``parallel=True`` kernels (``prange`` over agent blocks,
+#: agents and cells) when numba has more than one thread (``NUMBA_NUM_THREADS``, default: the CPUs);
+#: smaller ones the single-thread kernels, whose thread start-up would cost more than it saves. Measured
+#: on the 2-core machine (docs/performance.md, "Both cores"). ``ENCIRCLE_PARALLEL_MIN_N`` overrides it
+#: (0: always parallel; a huge value: never).
+PARALLEL_MIN_N = int(os.environ.get("ENCIRCLE_PARALLEL_MIN_N", "4000"))
+
+
+def use_parallel(n: int) -> bool:
+    """Whether a kernel over ``n`` agents runs its parallel variant (:data:`PARALLEL_MIN_N`, numba's threads)."""
+    return n >= PARALLEL_MIN_N and numba.get_num_threads() > 1
+
 
 _Z3 = np.zeros((1, 3))
 
@@ -75,7 +101,8 @@ def fast_hooke_swarm(pos, vel, prm: HookeParams, return_counts: bool = False):
 
 def fast_pairs_within(pos, radius: float) -> np.ndarray:
     """:func:`encircle.control.avoidance.pairs_within` (rows sorted lexicographically)."""
-    p = pairs_within_kernel(_f64(pos), float(radius))
+    pos = _f64(pos)
+    p = (pairs_within_kernel_parallel if use_parallel(len(pos)) else pairs_within_kernel)(pos, float(radius))
     if len(p):
         p = p[np.lexsort((p[:, 1], p[:, 0]))]
     return p.astype(np.intp)
@@ -84,6 +111,20 @@ def fast_pairs_within(pos, radius: float) -> np.ndarray:
 def fast_nearest_within(pos, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Nearest other agent within ``radius`` per agent: (distance (N,) or inf, index (N,) or -1)."""
     return nearest_within_kernel(_f64(pos), float(radius))
+
+
+def fast_nearest_counts(pos, radius: float, ra: float, rb: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Per agent the nearest other agent within ``radius`` (distance or inf, index or −1; ties: the lowest
+    index) and the numbers of pairs within ``ra`` and ``rb`` (≤ ``radius``), in one pass of the hash."""
+    pos = _f64(pos)
+    k = nearest_counts_kernel_parallel if use_parallel(len(pos)) else nearest_counts_kernel
+    nn, idx, na, nb = k(pos, float(radius), float(ra), float(rb))
+    return nn, idx, int(na), int(nb)
+
+
+def fast_nearest_of(pos, radius: float, agents) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest other agent within ``radius`` of each of ``agents`` (distance or inf, index or −1)."""
+    return nearest_of_kernel(_f64(pos), float(radius), np.ascontiguousarray(agents, dtype=np.int64))
 
 
 _NO_IDS = np.zeros(1, dtype=np.int64)
@@ -138,7 +179,8 @@ class VerletPairs:
     def pairs(self, pos: np.ndarray) -> np.ndarray:
         pos = _f64(pos)
         if self._ref is None or self._ref.shape != pos.shape or moved_more_than(pos, self._ref, 0.5 * self.skin):
-            self._pairs = pairs_within_kernel(pos, candidate_radius(self.radius) + self.skin)
+            k = pairs_within_kernel_parallel if use_parallel(len(pos)) else pairs_within_kernel
+            self._pairs = k(pos, candidate_radius(self.radius) + self.skin)
             self._ref = pos.copy()
             self.rebuilds += 1
         return self._pairs
@@ -147,7 +189,11 @@ class VerletPairs:
 def fast_hooke_list(pos, vel, prm: HookeParams, pairs: np.ndarray, return_counts: bool = False):
     """Σ_j u_ij (Eq. 5) over a candidate pair list (e.g. :class:`VerletPairs`); same numbers as
     :func:`fast_hooke_swarm` to rounding. ``return_counts`` as there."""
-    out, _, nc, nu = hooke_list_kernel(_f64(pos), _f64(vel), np.ascontiguousarray(pairs, dtype=np.int64), *_hp(prm))
+    pos, pairs = _f64(pos), np.ascontiguousarray(pairs, dtype=np.int64)
+    if use_parallel(len(pos)):
+        out, _, nc, nu = hooke_list_kernel_parallel(pos, _f64(vel), pairs, *_hp(prm), numba.get_num_threads())
+    else:
+        out, _, nc, nu = hooke_list_kernel(pos, _f64(vel), pairs, *_hp(prm))
     return (out, nc, nu) if return_counts else out
 
 
@@ -225,7 +271,8 @@ def fast_nominal_command(
         src = np.arange(len(recv), dtype=np.int64)
         tables = _nb_tables(edges)
     use_hv = hold.vel is not None
-    return nominal_kernel(
+    kernel = nominal_kernel_parallel if use_parallel(len(pos)) else nominal_kernel
+    return kernel(
         float(cfg.gamma1),
         float(cfg.alt_kp),
         float(cfg.alt_kv),
@@ -261,7 +308,8 @@ def fast_finalize(
     """:func:`encircle.control.law.finalize` (defaults of ``speed_capped_accel`` / ``accel_to_attitude``)."""
     U = _f64(U)
     yaw = _vec(yaw, U.shape[0])
-    roll, pitch, yaw_o, thrust, accel, flags, capped = finalize_kernel(
+    kernel = finalize_kernel_parallel if use_parallel(U.shape[0]) else finalize_kernel
+    roll, pitch, yaw_o, thrust, accel, flags, capped = kernel(
         U,
         _f64(vel),
         yaw,
@@ -293,7 +341,10 @@ class FastRigidBody(RigidBody):
     def step(self, state: SwarmState, sp: AttitudeSetpoint, T: float) -> tuple[SwarmState, StepInfo]:
         hs, ticks, N = self._prepare(state, T)
         # self._thrust, _torque, _last_att: the model's own float64 arrays (made by _prepare), updated in place
-        P, V, E, W, max_step = rigid_body_kernel(
+        par = use_parallel(N)
+        kernel = rigid_body_kernel_parallel if par else rigid_body_kernel
+        threads = (numba.get_num_threads(),) if par else ()
+        P, V, E, W, max_step = kernel(
             _f64(state.pos),
             _f64(state.vel),
             _f64(state.euler),
@@ -314,14 +365,30 @@ class FastRigidBody(RigidBody):
             self.p.att_omega,
             self.p.att_zeta,
             self.p.max_rate,
+            *threads,
         )
         return SwarmState(P, V, E, W), StepInfo(max_attitude_step=max_step)
 
 
 # ------------------------------------------------------------------------------------- warm-up
-def warmup() -> float:
-    """Compile (or load from the on-disk cache) every kernel on a tiny input; returns the seconds taken."""
+def warmup(parallel: bool = False) -> float:
+    """Compile (or load from the on-disk cache) every kernel on a tiny input; returns the seconds taken.
+    ``parallel``: the ``parallel=True`` variants too (what swarms of :data:`PARALLEL_MIN_N` agents and more run)."""
+    global PARALLEL_MIN_N
     t0 = time.perf_counter()
+    old = PARALLEL_MIN_N
+    try:
+        PARALLEL_MIN_N = 1 << 62  # the single-thread kernels
+        _warm_once()
+        if parallel and numba.get_num_threads() > 1:
+            PARALLEL_MIN_N = 0
+            _warm_once()
+    finally:
+        PARALLEL_MIN_N = old
+    return time.perf_counter() - t0
+
+
+def _warm_once() -> None:
     rng = np.random.default_rng(0)
     pos = rng.uniform(0, 3, (6, 3))
     vel = rng.normal(0, 1, (6, 3))
@@ -331,6 +398,8 @@ def warmup() -> float:
         fast_hooke_pair_accel(np.array([0, 1]), pos, vel, pos[:2], vel[:2], prm, 6)
     fast_pairs_within(pos, 2.2)
     fast_nearest_within(pos, 2.2)
+    fast_nearest_counts(pos, 2.2, 1.3, 0.4)
+    fast_nearest_of(pos, 2.2, np.array([0, 3]))
     FastHookeFilter(HookeParams(), 1.0).swarm(np.zeros((6, 3)), pos, vel)  # Verlet list kernels
     cfg = LawConfig(
         gamma1=1.0,
@@ -354,4 +423,3 @@ def warmup() -> float:
     sp, _ = fast_finalize(cfg, u, vel, np.zeros(6), 1.2)
     fast_finalize(cfg, u, vel, np.zeros(6), None)
     FastRigidBody().step(SwarmState.at_rest(pos), sp, 0.05)
-    return time.perf_counter() - t0

@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from encircle.control.avoidance import candidate_radius, coincident_direction, in_sensing_range, pair_distance
 
@@ -449,3 +449,228 @@ def moved_more_than(pos, ref, dist):
         if dx * dx + dy * dy + dz * dz > lim2:
             return True
     return False
+
+
+# ----------------------------------------------------------------------------------- parallel variants
+@njit(cache=True, parallel=True)
+def hooke_list_kernel_parallel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_gap, n_threads):
+    """:func:`hooke_list_kernel` over numba's threads: the pair list cut into ``n_threads`` contiguous chunks, each summed into its own ``(N, 3)`` buffer, the buffers added in thread order. The same
+    pair terms; only the order of the additions per agent differs from the single-thread kernel
+    (results equal to rounding, ~1e-16 relative; deterministic for a given number of threads)."""
+    N = pos.shape[0]
+    P = pairs.shape[0]
+    nt = max(1, min(n_threads, P // 256 + 1))
+    buf = np.zeros((nt, N, 3))
+    cnt = np.zeros((nt, 3), dtype=np.int64)
+    for c in prange(nt):
+        u = np.empty(3)
+        k0 = (P * c) // nt
+        k1 = (P * (c + 1)) // nt
+        for k in range(k0, k1):
+            i, j = pairs[k, 0], pairs[k, 1]
+            st = _pair_term(
+                pos[j, 0] - pos[i, 0],
+                pos[j, 1] - pos[i, 1],
+                pos[j, 2] - pos[i, 2],
+                vel[j, 0] - vel[i, 0],
+                vel[j, 1] - vel[i, 1],
+                vel[j, 2] - vel[i, 2],
+                Rc,
+                Rs,
+                alpha,
+                beta,
+                form,
+                min_gap,
+                i,
+                j,
+                u,
+            )
+            if st != PAIR_OUT:
+                cnt[c, 0] += 1
+                if st != PAIR_IN:
+                    cnt[c, 1] += 2
+                    if st == PAIR_UNRESOLVED:
+                        cnt[c, 2] += 2
+                for a in range(3):
+                    buf[c, i, a] += u[a]
+                    buf[c, j, a] -= u[a]
+    out = np.zeros((N, 3))
+    for i in prange(N):
+        for c in range(nt):
+            for a in range(3):
+                out[i, a] += buf[c, i, a]
+    n, ncoinc, nunres = 0, 0, 0
+    for c in range(nt):
+        n += cnt[c, 0]
+        ncoinc += cnt[c, 1]
+        nunres += cnt[c, 2]
+    return out, n, ncoinc, nunres
+
+
+@njit(cache=True, inline="always")
+def _pairs_of(s, pos, order, cells, start, my, mask, r2, res, n0, write):
+    """The pairs (i, j) of sorted agent s with the agents after it in the sorted order within ``sqrt(r2)``,
+    in the order :func:`pairs_within_kernel` finds them; written to ``res[n0:]`` when ``write``. Returns how many."""
+    i = order[s]
+    cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
+    n = n0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                qx, qy, qz = cx + dx, cy + dy, cz + dz
+                k = _key(qx, qy, qz, my, mask)
+                b0 = max(start[k], s + 1)
+                for t in range(b0, start[k + 1]):
+                    if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
+                        continue
+                    j = order[t]
+                    ddx = pos[j, 0] - pos[i, 0]
+                    ddy = pos[j, 1] - pos[i, 1]
+                    ddz = pos[j, 2] - pos[i, 2]
+                    if ddx * ddx + ddy * ddy + ddz * ddz <= r2:
+                        if write:
+                            res[n, 0] = min(i, j)
+                            res[n, 1] = max(i, j)
+                        n += 1
+    return n - n0
+
+
+@njit(cache=True, parallel=True)
+def pairs_within_kernel_parallel(pos, radius):
+    """:func:`pairs_within_kernel` over numba's threads, in two passes (count per agent, then fill at the
+    prefix sums): the same rows in the same order."""
+    N = pos.shape[0]
+    if N < 2:
+        return np.empty((0, 2), dtype=np.int64)
+    order, cells, start, T = build_cell_hash(pos, radius)
+    mask = np.int64(T - 1)
+    my = _row_stride(T)
+    r2 = radius * radius
+    counts = np.zeros(N + 1, dtype=np.int64)
+    dummy = np.empty((1, 2), dtype=np.int64)
+    for s in prange(N):
+        counts[s + 1] = _pairs_of(s, pos, order, cells, start, my, mask, r2, dummy, 0, False)
+    for s in range(N):
+        counts[s + 1] += counts[s]
+    res = np.empty((counts[N], 2), dtype=np.int64)
+    for s in prange(N):
+        _pairs_of(s, pos, order, cells, start, my, mask, r2, res, counts[s], True)
+    return res
+
+
+@njit(cache=True, inline="always")
+def _nearest_of(s, pos, order, cells, start, my, mask, inv, radius, r2, ra2, rb2):
+    """Sorted agent s's nearest other agent within ``radius`` (squared distance, index; inf / −1 if none),
+    and how many agents after it in the sorted order are within ``sqrt(ra2)`` and ``sqrt(rb2)``."""
+    i = order[s]
+    px, py, pz = pos[i, 0], pos[i, 1], pos[i, 2]
+    best = np.inf
+    bj = -1
+    na = 0
+    nb = 0
+    x0 = np.int64(math.floor((px - radius) * inv))
+    x1 = np.int64(math.floor((px + radius) * inv))
+    y0 = np.int64(math.floor((py - radius) * inv))
+    y1 = np.int64(math.floor((py + radius) * inv))
+    z0 = np.int64(math.floor((pz - radius) * inv))
+    z1 = np.int64(math.floor((pz + radius) * inv))
+    for qx in range(x0, x1 + 1):
+        for qy in range(y0, y1 + 1):
+            for qz in range(z0, z1 + 1):
+                k = _key(qx, qy, qz, my, mask)
+                for t in range(start[k], start[k + 1]):
+                    if t == s or cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
+                        continue
+                    j = order[t]
+                    ddx = pos[j, 0] - px
+                    ddy = pos[j, 1] - py
+                    ddz = pos[j, 2] - pz
+                    d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                    if d2 <= r2 and (d2 < best or (d2 == best and j < bj)):
+                        best = d2
+                        bj = j
+                    if t > s:
+                        if d2 <= ra2:
+                            na += 1
+                        if d2 <= rb2:
+                            nb += 1
+    return best, bj, na, nb
+
+
+@njit(cache=True)
+def _nearest_setup(pos, radius):
+    order, cells, start, T = build_cell_hash(pos, radius)
+    return order, cells, start, np.int64(T - 1), _row_stride(T), 1.0 / radius
+
+
+@njit(cache=True)
+def nearest_counts_kernel(pos, radius, ra, rb):
+    """Per agent the distance to and index of the nearest other agent within ``radius`` (inf / −1 if none;
+    of equally near ones the lowest index), and the numbers of unordered pairs within ``ra`` and ``rb``
+    (both ≤ ``radius``; squared distances compared, as :func:`pairs_within_kernel` does). Cells of side
+    ``radius``; each agent's search is independent of the others' (:func:`nearest_counts_kernel_parallel`
+    runs them in parallel), every pair is looked at from both sides."""
+    N = pos.shape[0]
+    nn = np.full(N, np.inf)
+    idx = np.full(N, -1, dtype=np.int64)
+    if N < 2:
+        return nn, idx, 0, 0
+    order, cells, start, mask, my, inv = _nearest_setup(pos, radius)
+    r2, ra2, rb2 = radius * radius, ra * ra, rb * rb
+    na = 0
+    nb = 0
+    for s in range(N):
+        best, bj, a, b = _nearest_of(s, pos, order, cells, start, my, mask, inv, radius, r2, ra2, rb2)
+        i = order[s]
+        if bj >= 0:
+            nn[i] = math.sqrt(best)
+            idx[i] = bj
+        na += a
+        nb += b
+    return nn, idx, na, nb
+
+
+@njit(cache=True, parallel=True)
+def nearest_counts_kernel_parallel(pos, radius, ra, rb):
+    """:func:`nearest_counts_kernel` with the agents' searches spread over numba's threads: the same numbers."""
+    N = pos.shape[0]
+    nn = np.full(N, np.inf)
+    idx = np.full(N, -1, dtype=np.int64)
+    if N < 2:
+        return nn, idx, 0, 0
+    order, cells, start, mask, my, inv = _nearest_setup(pos, radius)
+    r2, ra2, rb2 = radius * radius, ra * ra, rb * rb
+    na = 0
+    nb = 0
+    for s in prange(N):
+        best, bj, a, b = _nearest_of(s, pos, order, cells, start, my, mask, inv, radius, r2, ra2, rb2)
+        i = order[s]
+        if bj >= 0:
+            nn[i] = math.sqrt(best)
+            idx[i] = bj
+        na += a
+        nb += b
+    return nn, idx, na, nb
+
+
+@njit(cache=True)
+def nearest_of_kernel(pos, radius, agents):
+    """The nearest other agent within ``radius`` of each of ``agents`` only (distance or inf, index or −1;
+    ties: the lowest index): the second, wider search of the distance check for the few agents the first
+    one left without a neighbour."""
+    M = agents.shape[0]
+    nn = np.full(M, np.inf)
+    idx = np.full(M, -1, dtype=np.int64)
+    if pos.shape[0] < 2 or M == 0:
+        return nn, idx
+    order, cells, start, mask, my, inv = _nearest_setup(pos, radius)
+    where = np.empty(pos.shape[0], dtype=np.int64)
+    for s in range(pos.shape[0]):
+        where[order[s]] = s
+    r2 = radius * radius
+    for q in range(M):
+        best, bj, _, _ = _nearest_of(where[agents[q]], pos, order, cells, start, my, mask, inv, radius, r2, 0.0, 0.0)
+        if bj >= 0:
+            nn[q] = math.sqrt(best)
+            idx[q] = bj
+    return nn, idx

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 @njit(cache=True, inline="always")
@@ -195,8 +195,10 @@ def _lane_step(S, j, exact, h2, h6, dt, imass, Jx, Jy, Jz, iJx, iJy, iJz, g, ita
     return 0 if exact else nbig + n2 + n3 + n4
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})  # no ZeroDivisionError branch: it would block vectorization
-def rigid_body_kernel(
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _rb_blocks(
+    first,
+    stride,
     pos,
     vel,
     euler,
@@ -217,41 +219,27 @@ def rigid_body_kernel(
     att_omega,
     att_zeta,
     max_rate,
+    P,
+    Vv,
+    E,
+    W,
+    max_step,
+    S,
 ):
-    """Advance every agent over one control period: RK4 steps of sizes ``hs`` (the model's schedule,
-    :meth:`encircle.dynamics.rigid_body.RigidBody.schedule`), the attitude controller sampled before the
-    steps flagged in ``ticks``. The actuator state ``thrust``, ``torque`` and ``last_att`` (the model's
-    own arrays) is updated in place; the other inputs are not modified. Returns new (pos, vel, euler,
-    omega, max_step (2,)).
-
-    Same equations and order of operations as the numpy reference, laid out for SIMD: agents
-    in blocks of ``_BLOCK`` lanes, structure-of-arrays scratch, the lane loop innermost and free of calls
-    and data-dependent branches, so LLVM vectorizes it (8 doubles per AVX-512 instruction).
-
-    The sines and cosines of the angles are computed once per control period (:func:`_sincos`) and then
-    carried from step to step and stage to stage by the angle-addition formulas with the series of the
-    small increment (:func:`_taylor_shift`). An increment above 0.05 rad (a body rate above 25 rad/s at
-    4 ms) is counted in the lane loop; a block-step that has one is recomputed lane by lane with
-    :func:`_shift`, which falls back to ``math.sin``/``math.cos``."""
+    """Blocks ``first, first + stride, …`` of :func:`rigid_body_kernel` (its loop body), with the scratch
+    ``S`` and writing the block's largest attitude steps into ``max_step (2,)``. Blocks are independent:
+    any split of them gives the same numbers."""
     N = pos.shape[0]
     B = _BLOCK
     Jx, Jy, Jz = J[0], J[1], J[2]
     iJx, iJy, iJz = 1.0 / Jx, 1.0 / Jy, 1.0 / Jz
     imass, itau = 1.0 / mass, 1.0 / tau
     n_steps = hs.shape[0]
-    P = np.empty((N, 3))
-    Vv = np.empty((N, 3))
-    E = np.empty((N, 3))
-    W = np.empty((N, 3))
-    max_step = np.zeros(2)
     kd = att_omega / (2 * att_zeta)
     ka = 2 * att_zeta * att_omega
     two_pi = 2 * np.pi
-    # flat scratch, one row of B lanes each (constant offsets: no aliasing checks, unit-stride lanes):
-    # 0-12 state, 13-18 base sin/cos | 19-37 the same after the step | 38-41 torque, thrust set-point |
-    # 42-44 roll, pitch, yaw set-points | 45-46 last sampled roll, pitch | 47-48 largest sample steps
-    S = np.zeros(49 * B)
-    for b0 in range(0, N, B):
+    for blk in range(first, (N + B - 1) // B, stride):
+        b0 = blk * B
         nb = min(B, N - b0)
         for j in range(nb):
             i = b0 + j
@@ -313,4 +301,157 @@ def rigid_body_kernel(
             last_att[i, 0], last_att[i, 1] = S[45 * B + j], S[46 * B + j]
             max_step[0] = max(max_step[0], S[47 * B + j])
             max_step[1] = max(max_step[1], S[48 * B + j])
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})  # no ZeroDivisionError branch: it would block vectorization
+def rigid_body_kernel(
+    pos,
+    vel,
+    euler,
+    omega,
+    thrust,
+    torque,
+    last_att,
+    sp_roll,
+    sp_pitch,
+    sp_yaw,
+    sp_thrust,
+    hs,
+    ticks,
+    mass,
+    J,
+    g,
+    tau,
+    att_omega,
+    att_zeta,
+    max_rate,
+):
+    """Advance every agent over one control period: RK4 steps of sizes ``hs`` (the model's schedule,
+    :meth:`encircle.dynamics.rigid_body.RigidBody.schedule`), the attitude controller sampled before the
+    steps flagged in ``ticks``. The actuator state ``thrust``, ``torque`` and ``last_att`` (the model's
+    own arrays) is updated in place; the other inputs are not modified. Returns new (pos, vel, euler,
+    omega, max_step (2,)).
+
+    Same equations and order of operations as the numpy reference, laid out for SIMD: agents
+    in blocks of ``_BLOCK`` lanes, structure-of-arrays scratch, the lane loop innermost and free of calls
+    and data-dependent branches, so LLVM vectorizes it (8 doubles per AVX-512 instruction).
+
+    The sines and cosines of the angles are computed once per control period (:func:`_sincos`) and then
+    carried from step to step and stage to stage by the angle-addition formulas with the series of the
+    small increment (:func:`_taylor_shift`). An increment above 0.05 rad (a body rate above 25 rad/s at
+    4 ms) is counted in the lane loop; a block-step that has one is recomputed lane by lane with
+    :func:`_shift`, which falls back to ``math.sin``/``math.cos``."""
+    N = pos.shape[0]
+    P = np.empty((N, 3))
+    Vv = np.empty((N, 3))
+    E = np.empty((N, 3))
+    W = np.empty((N, 3))
+    max_step = np.zeros(2)
+    # flat scratch, one row of B lanes each (constant offsets: no aliasing checks, unit-stride lanes):
+    # 0-12 state, 13-18 base sin/cos | 19-37 the same after the step | 38-41 torque, thrust set-point |
+    # 42-44 roll, pitch, yaw set-points | 45-46 last sampled roll, pitch | 47-48 largest sample steps
+    S = np.zeros(49 * _BLOCK)
+    _rb_blocks(
+        0,
+        1,
+        pos,
+        vel,
+        euler,
+        omega,
+        thrust,
+        torque,
+        last_att,
+        sp_roll,
+        sp_pitch,
+        sp_yaw,
+        sp_thrust,
+        hs,
+        ticks,
+        mass,
+        J,
+        g,
+        tau,
+        att_omega,
+        att_zeta,
+        max_rate,
+        P,
+        Vv,
+        E,
+        W,
+        max_step,
+        S,
+    )
+    return P, Vv, E, W, max_step
+
+
+@njit(cache=True, parallel=True)
+def rigid_body_kernel_parallel(
+    pos,
+    vel,
+    euler,
+    omega,
+    thrust,
+    torque,
+    last_att,
+    sp_roll,
+    sp_pitch,
+    sp_yaw,
+    sp_thrust,
+    hs,
+    ticks,
+    mass,
+    J,
+    g,
+    tau,
+    att_omega,
+    att_zeta,
+    max_rate,
+    n_threads,
+):
+    """:func:`rigid_body_kernel` with the 64-agent blocks spread over numba's threads (``prange``), each
+    of ``n_threads`` chunks with its own scratch: the blocks are independent, so the numbers are identical
+    to the single-thread kernel's, bit for bit."""
+    N = pos.shape[0]
+    P = np.empty((N, 3))
+    Vv = np.empty((N, 3))
+    E = np.empty((N, 3))
+    W = np.empty((N, 3))
+    nt = max(1, min(n_threads, (N + _BLOCK - 1) // _BLOCK))
+    steps = np.zeros((nt, 2))
+    for c in prange(nt):
+        S = np.zeros(49 * _BLOCK)
+        _rb_blocks(
+            c,
+            nt,
+            pos,
+            vel,
+            euler,
+            omega,
+            thrust,
+            torque,
+            last_att,
+            sp_roll,
+            sp_pitch,
+            sp_yaw,
+            sp_thrust,
+            hs,
+            ticks,
+            mass,
+            J,
+            g,
+            tau,
+            att_omega,
+            att_zeta,
+            max_rate,
+            P,
+            Vv,
+            E,
+            W,
+            steps[c],
+            S,
+        )
+    max_step = np.zeros(2)
+    for c in range(nt):
+        max_step[0] = max(max_step[0], steps[c, 0])
+        max_step[1] = max(max_step[1], steps[c, 1])
     return P, Vv, E, W, max_step

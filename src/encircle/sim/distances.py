@@ -7,33 +7,40 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 LARGE_SWARM = 2000  # above this many agents the distance check uses the numba spatial hash (if numba is there)
-NEAREST_RADIUS_M = 10.0  # the hash search radius; beyond it an agent's nearest distance is found by the k-d tree
+NEAR_RADIUS_M = 4.0  # the first hash search radius (cells of this side: few candidates per agent)
+NEAREST_RADIUS_M = 10.0  # the second, for the agents the first left alone; beyond it the k-d tree
 
 
 def nearest_and_close_pairs(pos: np.ndarray, Rs: float, contact: float) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Per agent: distance to and index of the nearest other agent; and the numbers of pairs closer than
-    ``Rs`` and ``contact``. k-d tree (scipy) for small swarms; for large ones the numba spatial hash
-    within ``NEAREST_RADIUS_M`` (an O(N) pass instead of a tree build per period), with the k-d tree
-    only for agents that have nobody that close."""
+    ``Rs`` and ``contact``. k-d tree (scipy) for small swarms. For large ones the numba spatial hash
+    (O(N) per period, no tree build, parallel on ``PARALLEL_MIN_N`` agents and more): one pass within
+    ``max(NEAR_RADIUS_M, Rs, contact)`` finds every agent's nearest neighbour that close and counts the
+    pairs, a second within ``NEAREST_RADIUS_M`` only for the agents left without one, and the k-d tree
+    only for those with nobody within that either. The same distances and counts as the k-d tree
+    (of equally near neighbours the hash reports the lowest index)."""
     N = len(pos)
     if N > LARGE_SWARM:
         try:
-            from encircle.kernels import fast_nearest_within, fast_pairs_within
+            from encircle.kernels.fast import fast_nearest_counts, fast_nearest_of
 
             have_kernels = True
         except ImportError:  # pragma: no cover - numba not installed
             have_kernels = False
         if have_kernels:
-            nn, nb = fast_nearest_within(pos, max(NEAREST_RADIUS_M, Rs, contact))
-            far = ~np.isfinite(nn)
-            if far.any():
-                d, i = cKDTree(pos).query(pos[far], k=2)
-                nn[far], nb[far] = d[:, 1], i[:, 1]
-            n1 = n2 = 0
-            if nn.min() < Rs:
-                n1 = len(fast_pairs_within(pos, Rs))
-                if nn.min() < contact:
-                    n2 = len(fast_pairs_within(pos, contact))
+            r1 = max(NEAR_RADIUS_M, Rs, contact)
+            nn, nb, c_rs, c_contact = fast_nearest_counts(pos, r1, Rs, contact)
+            far = np.flatnonzero(nb < 0)
+            if len(far):
+                d, j = fast_nearest_of(pos, max(NEAREST_RADIUS_M, r1), far)
+                nn[far], nb[far] = d, j
+                far = far[j < 0]
+                if len(far):
+                    dd, ii = cKDTree(pos).query(pos[far], k=2)
+                    nn[far], nb[far] = dd[:, 1], ii[:, 1]
+            low = nn.min()
+            n1 = c_rs if low < Rs else 0
+            n2 = c_contact if low < Rs and low < contact else 0
             return nn, nb, n1, n2
     tree = cKDTree(pos)
     dd, ii = tree.query(pos, k=2)
