@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 EXPECT = {
-    "run_scenario.py": ["paper-encircle-5v1: 5 agents, encircled at", "metrics.json", "timeseries.csv"],
+    "run_scenario.py": ["paper-encircle-5v1: 5 agents, encircled at", "metrics.json", "timeseries.parquet"],
     "custom_avoidance.py": ["hooke (paper)", "linear repulsion"],
     "custom_detector.py": ["box (", "north"],
 }

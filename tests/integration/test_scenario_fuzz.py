@@ -49,7 +49,14 @@ TRIED: Counter = Counter()  # (property, exit code) -> examples tried
 NAMES = [n for n in list_builtin_scenarios() if not n.startswith(("stress-", "tight-"))] + ["stress-crossing-3d-v3"]
 TEXTS = {n: (builtin_scenarios_dir() / f"{n}.yaml").read_text() for n in NAMES}
 BASES = {n: yaml.safe_load(t) for n, t in TEXTS.items()}
-RUN_OUTPUTS = {"metrics.json", "scenario.json", "timeseries.csv", "targets.csv", "distance.csv", "pair_min_distance.csv"}
+RUN_OUTPUTS = {
+    "metrics.json",
+    "scenario.json",
+    "timeseries.parquet",
+    "targets.parquet",
+    "distance.parquet",
+    "pair_min_distance.parquet",
+}
 _EXE = Path(sys.executable).with_name("encircle")
 ENCIRCLE = [str(_EXE)] if _EXE.exists() else [sys.executable, "-m", "encircle.cli.main"]
 

@@ -177,6 +177,11 @@ def test_utf8_bom_and_markup_in_names_are_fine(tmp_path):
     out = tmp_path / "OUT"
     r = CliRunner().invoke(app, ["run", str(p), "-o", str(out), *FAST])
     assert r.exit_code == 0, r.output
+    from encircle.sim.tables import read_table
+
+    assert "[/h1] ünï" in set(read_table(out, "timeseries", ["agent"])["agent"])
+    r = CliRunner().invoke(app, ["run", str(p), "-o", str(out), *FAST, "--format", "csv"])
+    assert r.exit_code == 0, r.output
     assert "[/h1] ünï" in (out / "timeseries.csv").read_text(encoding="utf-8")
 
 
@@ -218,14 +223,14 @@ def test_estimates_scale_with_records_and_agents(tmp_path):
     assert (a.K, b.K, c.K_log) == (2000, 4000, 400)
     assert b.log_bytes == 2 * a.log_bytes
     assert c.log_bytes * 10 == b.log_bytes
-    assert a.disk_bytes < b.disk_bytes and c.disk_bytes < b.disk_bytes  # the CSVs grow with the logged records
+    assert a.disk_bytes < b.disk_bytes and c.disk_bytes < b.disk_bytes  # the tables grow with the logged records
     assert a.memory_bytes < b.memory_bytes and c.memory_bytes < b.memory_bytes
     from encircle.sim.log import log_bytes
 
     assert a.log_bytes == log_bytes(2000, 5, 1)
 
 
-def test_auto_log_goes_to_disk_when_memory_is_short_and_explicit_memory_is_refused(tmp_path):
+def test_auto_log_is_streamed_when_memory_is_short_and_explicit_memory_is_refused(tmp_path):
     scn = _scn(duration_s=5000)
     roomy = plan_run(scn, tmp_path, 10 * 2**40, 10 * 2**40)
     assert roomy.store == "memory" and not roomy.switched_to_disk
@@ -233,9 +238,12 @@ def test_auto_log_goes_to_disk_when_memory_is_short_and_explicit_memory_is_refus
 
     tight = int((roomy.memory_bytes - roomy.log_bytes // 2) / HEADROOM)  # enough for the outputs, not for the log too
     plan = plan_run(scn, tmp_path, tight, 10 * 2**40)
-    assert plan.store == "disk" and plan.switched_to_disk
-    assert plan.disk_bytes == roomy.disk_bytes + roomy.log_bytes
-    with pytest.raises(BudgetError, match=r"needs ~.* of memory .*log .*only .* available.*log.store: disk"):
+    assert plan.store == "stream" and plan.switched_to_disk
+    assert plan.disk_bytes == roomy.disk_bytes  # streamed: the tables, nothing besides
+    assert plan.memory_bytes == roomy.memory_bytes - roomy.log_bytes
+    disk = plan_run(scn.model_copy(update={"log": scn.log.model_copy(update={"store": "disk"})}), tmp_path, tight, 10 * 2**40)
+    assert disk.disk_bytes == roomy.disk_bytes + roomy.log_bytes
+    with pytest.raises(BudgetError, match=r"needs ~.* of memory .*log .*only .* available.*log.store: stream"):
         plan_run(scn.model_copy(update={"log": scn.log.model_copy(update={"store": "memory"})}), tmp_path, tight, 10 * 2**40)
     with pytest.raises(BudgetError, match=r"writes ~.*only .* free"):
         plan_run(scn, tmp_path, 10 * 2**40, 2**20)
@@ -256,7 +264,7 @@ def test_cli_refuses_a_run_that_does_not_fit_with_the_estimate(tmp_path):
         "only 300.0 MiB available (a run plans on 90%)",
         "log.decimation",
     )
-    assert "GiB of memory" in line
+    assert "of memory" in line and "state, figure data and one piece of the tables" in line
     r = CliRunner().invoke(
         app, ["run", "paper-encircle-5v1", "-o", str(out), "--set", "duration_s=2000"], env={"ENCIRCLE_MAX_DISK_MB": "1"}
     )
@@ -264,7 +272,7 @@ def test_cli_refuses_a_run_that_does_not_fit_with_the_estimate(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_cli_switches_the_log_to_disk_and_keeps_it_in_the_output(tmp_path):
+def test_cli_streams_the_log_when_memory_is_short(tmp_path):
     over = {"duration_s": 40, "vehicle.model": "point_mass", "control.period_s": 0.1}
     scn = load_scenario("paper-encircle-5v1", over)
     roomy = plan_run(scn, tmp_path / "OUT", 10 * 2**40, 10 * 2**40)
@@ -278,13 +286,16 @@ def test_cli_switches_the_log_to_disk_and_keeps_it_in_the_output(tmp_path):
         env={"ENCIRCLE_MAX_MEMORY_MB": f"{cap_mb:.6f}"},
     )
     assert r.exit_code == 0, r.output
-    assert "the log goes to disk" in r.stderr
-    assert sorted(p.name for p in (tmp_path / "OUT" / "log").glob("*.npy"))[:2] == ["cmd.npy", "euler.npy"]
+    assert "the log is streamed to the tables" in r.stderr
+    import pyarrow.parquet as pq
+
+    assert pq.ParquetFile(tmp_path / "OUT" / "timeseries.parquet").metadata.num_rows == roomy.K_log * roomy.N
+    assert not (tmp_path / "OUT" / "log").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["OUT"]
 
 
 # ---------------------------------------------------------------------------- all-or-nothing output
-@pytest.mark.parametrize("store", ["memory", "disk"])
+@pytest.mark.parametrize("store", ["memory", "disk", "stream"])
 @pytest.mark.parametrize("error", [OSError(28, "No space left on device"), RuntimeError("boom")])
 def test_a_run_that_fails_while_writing_leaves_nothing(tmp_path, monkeypatch, store, error):
     import encircle.sim.output as output
@@ -322,7 +333,14 @@ def test_a_good_run_replaces_an_earlier_output(tmp_path):
     r = CliRunner().invoke(app, ["run", "paper-encircle-5v1", "-o", str(out), *FAST])
     assert r.exit_code == 0, r.output
     names = {p.name for p in out.iterdir()}
-    assert {"metrics.json", "scenario.json", "timeseries.csv", "targets.csv", "distance.csv", ".encircle-output"} <= names
+    assert {
+        "metrics.json",
+        "scenario.json",
+        "timeseries.parquet",
+        "targets.parquet",
+        "distance.parquet",
+        ".encircle-output",
+    } <= names
     assert "stale.txt" not in names
     assert json.loads((out / "metrics.json").read_text())["scenario"] == "paper-encircle-5v1"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["OUT"]

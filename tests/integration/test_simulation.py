@@ -213,10 +213,10 @@ def test_cli_run_writes_every_output(tmp_path):
     names = {p.name for p in out.iterdir()}
     for f in [
         "metrics.json",
-        "timeseries.csv",
-        "targets.csv",
-        "distance.csv",
-        "pair_min_distance.csv",
+        "timeseries.parquet",
+        "targets.parquet",
+        "distance.parquet",
+        "pair_min_distance.parquet",
         "trajectories.png",
         "speeds.png",
         "tracking_error.png",
@@ -241,7 +241,9 @@ def test_cli_run_writes_every_output(tmp_path):
         assert k in m
     assert set(m["control_time_ms"]) >= {"median", "p99"}
     assert m["groups"][0]["agents"] == ["h1", "h2", "h3", "h4", "h5"]
-    header = (out / "timeseries.csv").read_text().splitlines()[0]
+    import pyarrow.parquet as pq
+
+    header = pq.read_schema(out / "timeseries.parquet").names
     assert "n_m" in header and "vn_mps" in header and "roll_rad" in header and "track_err_m" in header
     assert (out / "animation.gif").read_bytes()[:3] == b"GIF"
 
@@ -295,9 +297,9 @@ def test_log_on_disk_gives_the_same_run_and_readable_files(tmp_path):
         np.testing.assert_array_equal(getattr(mem.log, k), getattr(disk.log, k))
         np.testing.assert_array_equal(np.load(tmp_path / "log" / f"{k}.npy"), getattr(mem.log, k))
     assert compute_metrics(mem)["min_distance_m"] == compute_metrics(disk)["min_distance_m"]
-    # auto: on disk once the in-memory log would pass the limit
+    # auto: streamed to the tables once the in-memory log would pass the limit
     auto = simulate(load_scenario("paper-encircle-5v1", {**over, "log.max_memory_mb": 0.01, "log.dir": str(tmp_path / "a")}))
-    assert auto.log.store_dir == str(tmp_path / "a")
+    assert auto.log.store_dir == str(tmp_path / "a") and (tmp_path / "a" / "timeseries.parquet").is_file()
     assert simulate(load_scenario("paper-encircle-5v1", over)).log.store_dir is None
 
 

@@ -65,7 +65,7 @@ def test_lockstep_equals_simulation(tmp_path):
     assert np.linalg.norm(rec_only.log.pos - sim.log.pos, axis=2).max() < 0.05
     ms = compute_metrics(sim)
     assert m["encirclement_time_s"] == pytest.approx(ms["encirclement_time_s"], abs=1e-9)
-    assert m["collisions"] == 0 and (out / "metrics.json").exists() and (out / "timeseries.csv").exists()
+    assert m["collisions"] == 0 and (out / "metrics.json").exists() and (out / "timeseries.parquet").exists()
     print(f"\nlockstep max trajectory difference: {diff:.3g} m")
 
 

@@ -9,14 +9,13 @@ Checks: the map shows every agent within 2 s of the mission start; a "land" clic
 its acknowledgement into the command log and the agent's mode changes to landing; killing an agent's
 process (SIGKILL) turns it "lost" on the page within 2 s; the replay slider puts the agents at the recorded
 positions of that time (the page's ``window.__encircle_state`` against the recording's STATE messages, and
-against ``timeseries.csv`` for an output folder).
+against ``timeseries.parquet`` for an output folder).
 """
 
 from __future__ import annotations
 
 import asyncio
 import base64
-import csv
 import json
 import os
 import signal
@@ -465,15 +464,15 @@ def test_replay_slider_moves_agents_to_recorded_positions(live, browser):
 @in_browser
 @pytest.mark.timeout(90)
 def test_replay_of_an_output_folder(live, browser):
-    """``encircle replay DIR --web`` on the run's output folder (timeseries.csv): positions from the CSV."""
+    """``encircle replay DIR --web`` on the run's output folder (timeseries.parquet): positions from the table."""
+    from encircle.sim.tables import read_table
+
     if live["proc"].poll() is None:
         live["proc"].wait(90)
     out = live["out"]
-    assert (out / "timeseries.csv").exists()
-    rows = {}
-    with (out / "timeseries.csv").open() as fh:
-        for r in csv.DictReader(fh):
-            rows[(round(float(r["t_s"]), 3), r["agent"])] = (float(r["n_m"]), float(r["e_m"]))
+    assert (out / "timeseries.parquet").exists()
+    ts = read_table(out, "timeseries", ["t_s", "agent", "n_m", "e_m"])
+    rows = {(round(float(t), 3), a): (n, e) for t, a, n, e in zip(ts["t_s"], ts["agent"], ts["n_m"], ts["e_m"])}
     proc, url = _serve_replay(out, live["base"], "replay-dir")
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     try:

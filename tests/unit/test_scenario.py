@@ -45,7 +45,8 @@ CASES = [
     (("targets",), KeyError, "targets", "Field required"),
     (("vehicle", "physics_dt_s"), 0.003, "vehicle.physics_dt_s", "does not divide the attitude period"),
     (("vehicle", "physics_dt_s"), 0.002, None, None),  # valid: 2 ms divides 4 ms
-    (("log",), {"store": "tape"}, "log.store", "'auto', 'memory' or 'disk'"),
+    (("log",), {"store": "tape"}, "log.store", "'auto', 'memory', 'stream' or 'disk'"),
+    (("log",), {"format": "xlsx"}, "log.format", "'parquet' or 'csv'"),
 ]
 
 

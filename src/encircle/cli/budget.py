@@ -1,13 +1,21 @@
-"""Resource guard of ``encircle run``: the memory and disk a run will need, checked before it starts.
+"""Resource guard of ``encircle run``: the memory and disk a run will need, estimated and printed before it
+starts, and checked against what is available.
 
 A run keeps ``K_log = ceil(K / log.decimation)`` records of ``N`` agents and ``M`` targets
-(``K = duration_s / control.period_s``). Its peak memory is the time-series log when it is held in
-memory (:func:`encircle.sim.log.log_bytes`) plus what writing the outputs needs (``timeseries.csv`` is
-built from one table of every agent-record). Its disk is the CSV files, the figures and, when the log
-lives on disk, the ``.npy`` log. :func:`plan_run` compares these estimates with 90 % of the memory
-available (``/proc/meminfo`` MemAvailable or ``os.sysconf``, and the cgroup limit) and of the free space
-of the output's file system (``shutil.disk_usage``): a log that would not fit in memory goes to disk
-(``log.store: auto``), a run that cannot fit either way is refused with the estimate.
+(``K = duration_s / control.period_s``). Where the log lives (``log.store``) decides its memory:
+
+* ``memory``: the whole log (:func:`encircle.sim.log.log_bytes`), plus one piece of the tables being written;
+* ``stream``: one piece of records (``PIECE_ROWS`` agent-records) and the figure data — the animation's
+  frames of every agent's position (at most 160) and a few agents' series — so memory grows with N, not
+  with N × records; the tables are written while the run goes;
+* ``disk``: the ``.npy`` memory maps (their pages are the kernel's) and one piece being written.
+
+Its disk is the tables (Parquet: at most ``PARQUET_ROW_BYTES`` a timeseries row before compression,
+typically a third of that; CSV: the width of the text), the figures and, for ``disk``, the ``.npy`` log.
+:func:`plan_run` compares the estimates with 90 % of the memory available (``/proc/meminfo``
+MemAvailable or ``os.sysconf``, and the cgroup limit) and of the free space of the output's file
+system (``shutil.disk_usage``): a log that would not fit in memory is streamed (``log.store: auto``), a
+run that cannot fit either way is refused with the estimate.
 
 ``ENCIRCLE_MAX_MEMORY_MB`` / ``ENCIRCLE_MAX_DISK_MB`` cap what the guard counts as available (a share
 of a machine, or a test).
@@ -21,11 +29,15 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-RESERVE_BYTES = 256 * 2**20  # the interpreter, numpy, matplotlib and the simulator's O(N) state
+RESERVE_BYTES = 256 * 2**20  # the interpreter, numpy, matplotlib, pyarrow
+STATE_AGENT_BYTES = 4096  # per agent: the simulator's state, the law's and the vehicle's arrays, the pair search
 HEADROOM = 0.9  # a run may plan on 90 % of the memory / disk available: other processes, estimate error
 FIGURES_BYTES = 64 * 2**20  # figures and the animation (at most 160 frames)
 CSV_NUMBER_BYTES = 12  # "%.6g" of a negative number with an exponent: -1.23457e+06
-TABLE_ROW_BYTES = 17 * 8 + 8 + 48  # timeseries.csv's numeric table, the time column, metric temporaries
+PIECE_AGENT_RECORD_BYTES = 137 + 3 * 88  # one agent-record of a piece: the float64 log row, the Arrow/text temporaries
+PARQUET_ROW_BYTES = 16 * 4 + 3 * 4 + 8 + 1  # a timeseries row before compression: float32 numbers, id codes, time, flags
+PARQUET_TYPICAL = 0.35  # zstd on the 2^-12 grid: measured 28-33 bytes a row at N = 10,000 (scripts/bench_outputs.py)
+FRAME_AGENT_BYTES = 160 * 12  # figure data per agent: 160 frames × (north, east, nearest distance) float32
 
 
 class BudgetError(ValueError):
@@ -38,19 +50,25 @@ class RunBudget:
     K_log: int  # logged records
     N: int
     M: int
-    store: str  # memory | disk (resolved)
-    log_bytes: int
+    store: str  # memory | stream | disk (resolved)
+    log_bytes: int  # the whole log in memory (float64)
     memory_bytes: int  # peak memory the run needs
-    disk_bytes: int  # disk the run writes
+    disk_bytes: int  # disk the run writes (at most)
     memory_available: int  # what the run may use (HEADROOM of what is available)
     disk_available: int
-    switched_to_disk: bool = False
+    switched_to_disk: bool = False  # auto resolved to a log out of memory because memory is short
+    fmt: str = "parquet"
+    outputs_typical: int = 0  # the outputs' expected size (Parquet compresses to about PARQUET_TYPICAL)
 
     def describe(self) -> str:
+        where = {"memory": "in memory", "stream": "streamed to the tables", "disk": "memory-mapped .npy"}.get(
+            self.store, self.store
+        )
         return (
-            f"{self.K} periods × {self.N} agents, {self.K_log} records logged ({self.store} log of {gib(self.log_bytes)}); "
-            f"needs ~{gib(self.memory_bytes)} of memory ({gib(self.memory_available)} usable) and "
-            f"~{gib(self.disk_bytes)} of disk ({gib(self.disk_available)} usable)"
+            f"{self.K} periods × {self.N} agents, {self.K_log} records logged ({where}; whole it would be "
+            f"{gib(self.log_bytes)}); needs ~{gib(self.memory_bytes)} of memory ({gib(self.memory_available)} usable); "
+            f"writes ~{gib(self.outputs_typical)} of {self.fmt} (at most {gib(self.disk_bytes)}, "
+            f"{gib(self.disk_available)} usable)"
         )
 
 
@@ -127,6 +145,7 @@ def plan_run(scn, out_dir: Path, memory_available: int | None = None, disk_avail
     """Estimate the run of ``scn`` into ``out_dir``; resolve ``log.store: auto`` against the memory available.
     Raises :class:`BudgetError` when the run fits neither in memory nor on disk."""
     from encircle.sim.log import log_bytes
+    from encircle.sim.tables import PIECE_ROWS
 
     T = scn.control.period_s
     K = max(1, round(scn.duration_s / T))
@@ -134,20 +153,23 @@ def plan_run(scn, out_dir: Path, memory_available: int | None = None, disk_avail
     N, M = len(scn.agents), len(scn.targets)
     rows = K_log * N
     lb = log_bytes(K_log, N, M)
-    id_chars = max(len(a.id) for a in scn.agents)
-    gid_chars = max([len(g.id) for g in scn.groups] + [0])
-    # numpy's fixed-width unicode columns (4 bytes a character) of agent, role and group per row
-    table = rows * (TABLE_ROW_BYTES + 4 * (id_chars + 6 + gid_chars)) + K * 8
+    fmt = scn.log.format
+    piece = min(rows, max(PIECE_ROWS, N)) * PIECE_AGENT_RECORD_BYTES
+    fixed = RESERVE_BYTES + N * STATE_AGENT_BYTES + N * FRAME_AGENT_BYTES + min(K_log, 4000) * 400 + K * 8  # + control times
     id_bytes = max(_utf8(a.id) for a in scn.agents)
     gid_bytes = max([_utf8(g.id) for g in scn.groups] + [0])
-    csv_row = 17 * CSV_NUMBER_BYTES + 12 + 6 + 22 + id_bytes + gid_bytes
-    disk_csv = rows * csv_row + K_log * M * (6 * CSV_NUMBER_BYTES + 8) + K_log * (2 * CSV_NUMBER_BYTES)
+    if fmt == "csv":
+        ts_row = 17 * CSV_NUMBER_BYTES + 12 + 6 + 22 + id_bytes + gid_bytes
+        num, typical = CSV_NUMBER_BYTES, 1.0
+    else:
+        ts_row, num, typical = PARQUET_ROW_BYTES, 4, PARQUET_TYPICAL
+    tables = rows * ts_row + K_log * M * (6 * num + 8) + K_log * (2 * num)
     if scn.perception is not None:
         n_recon = sum(a.role == "recon" for a in scn.agents)
         det = scn.perception.profile.detection
         frames = math.ceil(scn.duration_s * min(det.rate_hz, 1.0 / T)) * n_recon
-        disk_csv += frames * (M + math.ceil(det.false_alarm_rate)) * 8 * CSV_NUMBER_BYTES + K_log * M * 9 * CSV_NUMBER_BYTES
-    disk_fixed = disk_csv + FIGURES_BYTES
+        tables += frames * (M + math.ceil(det.false_alarm_rate)) * 8 * num + K_log * M * 9 * num
+    disk_fixed = tables + FIGURES_BYTES
     mem_raw = available_memory() if memory_available is None else memory_available
     disk_raw = available_disk(Path(out_dir)) if disk_available is None else disk_available
     log_disk_raw = disk_raw if not scn.log.dir else available_disk(Path(scn.log.dir))
@@ -155,29 +177,34 @@ def plan_run(scn, out_dir: Path, memory_available: int | None = None, disk_avail
 
     store = scn.log.store
     if store == "auto":
-        store = "disk" if lb > scn.log.max_memory_mb * 2**20 else "memory"
+        store = "stream" if lb > scn.log.max_memory_mb * 2**20 else "memory"
     switched = False
-    if store == "memory" and scn.log.store == "auto" and lb + table + RESERVE_BYTES > mem_avail:
-        store, switched = "disk", True
-    memory = table + RESERVE_BYTES + (lb if store == "memory" else 0)
+    if store == "memory" and scn.log.store == "auto" and lb + piece + fixed > mem_avail:
+        store, switched = "stream", True
+    memory = fixed + piece + (lb if store == "memory" else 0)
     disk = disk_fixed + (lb if store == "disk" else 0)
-    budget = RunBudget(K, K_log, N, M, store, lb, memory, disk, mem_avail, disk_avail, switched)
+    budget = RunBudget(
+        K, K_log, N, M, store, lb, memory, disk, mem_avail, disk_avail, switched, fmt, int(tables * typical) + FIGURES_BYTES // 8
+    )
     hint = "raise log.decimation, shorten duration_s or lengthen control.period_s"
     if memory > mem_avail:
-        extra = "" if store == "disk" else "; log.store: disk keeps the log out of memory"
+        extra = "" if store != "memory" else "; log.store: stream keeps the log out of memory"
         raise BudgetError(
             f"the run needs ~{gib(memory)} of memory ({K_log} records × {N} agents: "
-            f"{'log ' + gib(lb) + ' + ' if store == 'memory' else ''}outputs {gib(table)}), "
-            f"only {gib(mem_raw)} available (a run plans on {HEADROOM:.0%}); {hint}{extra}"
+            f"{'log ' + gib(lb) + ' + ' if store == 'memory' else ''}state, figure data and one piece of the tables "
+            f"{gib(fixed + piece)}), only {gib(mem_raw)} available (a run plans on {HEADROOM:.0%}); {hint}{extra}"
         )
-    if store == "disk" and scn.log.dir and lb > log_disk_avail:
-        raise BudgetError(
-            f"log.dir: the disk log needs ~{gib(lb)}, only {gib(log_disk_raw)} free there (a run plans on {HEADROOM:.0%}); {hint}"
-        )
+    if store in ("disk", "stream") and scn.log.dir:
+        need = lb if store == "disk" else tables
+        if need > log_disk_avail:
+            raise BudgetError(
+                f"log.dir: the {'disk log' if store == 'disk' else 'tables'} need ~{gib(need)}, only {gib(log_disk_raw)} "
+                f"free there (a run plans on {HEADROOM:.0%}); {hint}"
+            )
     need_here = disk if not scn.log.dir else disk_fixed
     if need_here > disk_avail:
         raise BudgetError(
-            f"the run writes ~{gib(need_here)} ({K_log} records × {N} agents: CSV {gib(disk_csv)}"
+            f"the run writes ~{gib(need_here)} ({K_log} records × {N} agents: {fmt} {gib(tables)}"
             f"{', disk log ' + gib(lb) if store == 'disk' and not scn.log.dir else ''}), "
             f"only {gib(disk_raw)} free at {existing_ancestor(Path(out_dir))} (a run plans on {HEADROOM:.0%}); {hint}"
         )

@@ -166,7 +166,10 @@ def print_metrics(m: dict, out_dir: Path | None = None) -> None:
         f"{att}: roll {m['max_attitude_step_deg']['roll']:.2f}°, pitch {m['max_attitude_step_deg']['pitch']:.2f}°"
     )
     if out_dir is not None:
-        names = ["metrics.json", "timeseries.csv"]
+        from encircle.sim.tables import table_path
+
+        ts = table_path(out_dir, "timeseries")
+        names = ["metrics.json", ts.name if ts is not None else "timeseries"]
         if any(Path(out_dir).glob("*.png")):
             names.append("*.png")
         if (Path(out_dir) / "animation.gif").exists():

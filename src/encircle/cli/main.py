@@ -51,6 +51,7 @@ def run_scenario(
     animation: bool | None = None,
     quiet: bool = False,
     strict: bool = False,
+    fmt: str | None = None,
 ) -> dict:
     """Validate, check the memory and disk the run needs, simulate, and write ``out_dir`` whole or not at all.
     Input errors exit with code 2 and one line (file, field, reason) before anything is written; so does
@@ -59,17 +60,21 @@ def run_scenario(
     from encircle.staging import release_output
 
     try:
-        return _run_scenario(scenario, Path(out_dir), sets, seed, plots, animation, quiet, strict)
+        return _run_scenario(scenario, Path(out_dir), sets, seed, plots, animation, quiet, strict, fmt)
     finally:
         release_output(out_dir)
 
 
-def _run_scenario(scenario: str, out_dir: Path, sets, seed, plots, animation, quiet: bool, strict: bool) -> dict:
+def _run_scenario(
+    scenario: str, out_dir: Path, sets, seed, plots, animation, quiet: bool, strict: bool, fmt: str | None = None
+) -> dict:
     overrides = parse_sets(sets or [])
     if seed is not None:
         overrides["seed"] = seed
     if strict:
         overrides["avoidance.strict"] = True
+    if fmt is not None:
+        overrides["log.format"] = fmt
     try:
         scn = load_scenario(scenario, overrides)
     except ScenarioError as exc:
@@ -80,9 +85,8 @@ def _run_scenario(scenario: str, out_dir: Path, sets, seed, plots, animation, qu
         budget = plan_run(scn, out_dir)
     except BudgetError as exc:
         _fail(f"{scenario}: {exc}")
-    if budget.switched_to_disk:
-        console.print(escape(one_line(f"the log goes to disk: {budget.describe()}")), soft_wrap=True, highlight=False)
-        scn = scn.model_copy(update={"log": scn.log.model_copy(update={"store": "disk"})})
+    if scn.log.store != budget.store:
+        scn = scn.model_copy(update={"log": scn.log.model_copy(update={"store": budget.store})})
 
     from encircle.experiments.metrics import compute_metrics
     from encircle.perception.yolo_onnx import ModelLoadError, YoloOnnxDetector, default_model_path
@@ -92,6 +96,12 @@ def _run_scenario(scenario: str, out_dir: Path, sets, seed, plots, animation, qu
             YoloOnnxDetector(scn.perception.yolo.model or default_model_path())
         except ModelLoadError as exc:
             _fail(f"{scenario}: perception.yolo.model: {exc}")
+    if budget.switched_to_disk:  # the input is good: say up front what the run will take
+        console.print(
+            escape(one_line(f"the log is streamed to the tables: {budget.describe()}")), soft_wrap=True, highlight=False
+        )
+    elif not quiet:
+        console.print(escape(one_line(f"footprint: {budget.describe()}")), soft_wrap=True, highlight=False)
     if not quiet:  # after every input error: an error stays the only line
         warn_feasibility(scn, scenario)
     from encircle.sim.output import write_run
@@ -99,10 +109,10 @@ def _run_scenario(scenario: str, out_dir: Path, sets, seed, plots, animation, qu
     from encircle.staging import SCRATCH, release_output, scratch_dir, staged_dir
 
     staging = None
-    if budget.store == "disk" and scn.log.dir is None:
-        # a disk log is written next to the output while the run goes and moved into OUT/log before OUT
-        # appears, so a run that fails leaves no half-written output folder (and one killed with SIGKILL
-        # leaves a marked folder that the next run removes)
+    if budget.store in ("disk", "stream") and scn.log.dir is None:
+        # a disk log (or a streamed log's tables) is written next to the output while the run goes and moved
+        # into OUT (OUT/log for .npy files) before OUT appears, so a run that fails leaves no half-written
+        # output folder (and one killed with SIGKILL leaves a marked folder that the next run removes)
         staging = scratch_dir(out_dir, "log")
         scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(staging)})})
     ok = False
@@ -127,7 +137,7 @@ def _run_scenario(scenario: str, out_dir: Path, sets, seed, plots, animation, qu
                     animation=do_anim,
                     progress=lambda k, n: prog.update(anim_task, completed=k, total=n),
                 )
-                if staging is not None and staging.exists():
+                if budget.store == "disk" and staging is not None and staging.exists():
                     (staging / SCRATCH).unlink(missing_ok=True)
                     staging.rename(tmp / "log")
         ok = True
@@ -159,12 +169,22 @@ def run(
     strict: bool = typer.Option(
         False, "--strict", help="a phase whose speed the avoidance cannot stop within Rc − Rs is an error (exit 2), not a warning"
     ),
+    fmt: str | None = typer.Option(
+        None, "--format", help="tables as parquet (default) or csv (same as --set log.format=...)", show_default=False
+    ),
 ):
-    """Simulate a scenario and write metrics.json, time series, figures and an animation."""
+    """Simulate a scenario and write metrics.json, the tables (Parquet or CSV), figures and an animation."""
     name = Path(scenario).stem
     out_dir = out_dir or Path("results") / name
     run_scenario(
-        scenario, out_dir, set_, seed, plots=False if no_plots else None, animation=False if no_animation else None, strict=strict
+        scenario,
+        out_dir,
+        set_,
+        seed,
+        plots=False if no_plots else None,
+        animation=False if no_animation else None,
+        strict=strict,
+        fmt=fmt,
     )
 
 

@@ -453,19 +453,25 @@ class PerceptionConfig(Strict):
 
 class LogConfig(Strict):
     decimation: int = bounded(1, ge=1, le=10**9, description="keep one control period in this many in the time series")
-    store: Literal["auto", "memory", "disk"] = Field(
+    format: Literal["parquet", "csv"] = Field(
+        "parquet",
+        description="the run's tables (timeseries, targets, distance, pair_min_distance, detections, estimates): "
+        "parquet (zstd, float32 on a 2^-12 grid, written in row groups while the run goes) or csv (text, 6 significant digits)",
+    )
+    store: Literal["auto", "memory", "stream", "disk"] = Field(
         "auto",
-        description="where the time series live during the run: memory (numpy arrays), disk (.npy files "
-        "written as the run goes, memory-mapped; RAM stays O(N)), auto = disk when the in-memory log would exceed "
-        "max_memory_mb (or the memory available; `encircle run` checks memory and disk before it starts)",
+        description="where the time series live during the run: memory (numpy arrays), stream (appended to the run's "
+        "tables in row groups as the run goes; only metrics and figure data stay in memory, RAM stays O(N)), disk (.npy "
+        "files, memory-mapped); auto = stream when the in-memory log would exceed max_memory_mb (or the memory "
+        "available; `encircle run` checks memory and disk before it starts)",
     )
     max_memory_mb: float = bounded(
-        512.0, gt=0, le=1e7, unit="MiB", description="store=auto: in-memory log size above which the log goes to disk"
+        256.0, gt=0, le=1e7, unit="MiB", description="store=auto: in-memory log size above which the log is streamed"
     )
     dir: PathText | None = Field(
         None,
-        description="store=disk: folder for the .npy files (default: a new temporary folder; "
-        "`encircle run` moves them to OUT/log when the run is written)",
+        description="store=stream or disk: folder for the tables / .npy files while the run goes (default: a new temporary "
+        "folder; `encircle run` moves them into OUT when the run is written)",
     )
     animation: bool = Field(True, description="write an animation of the run")
     plots: bool = Field(True, description="write the figures")

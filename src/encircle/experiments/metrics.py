@@ -8,6 +8,10 @@
 * minimum distance: over all pairs and all times (3-D); collisions: pair-time events below Rs and
   below the contact distance;
 * computation time: wall time of the control law for all agents in one control step (median, p99).
+
+The parts that come from the log are reduced piece by piece (:class:`encircle.sim.reduce.MetricsReducer`),
+so a run of any length is measured in bounded memory; :func:`encirclement_time` is the definition it
+implements, kept for callers with a whole table.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from encircle.sim.log import SimResult
+from encircle.sim.reduce import MetricsReducer
 
 
 def encirclement_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
@@ -34,34 +39,12 @@ def _fin(x):
     return None if x is None or not np.isfinite(x) else float(x)
 
 
-def group_metrics(res: SimResult, gi: int, phase: int | None = None) -> dict:
-    m, log = res.mission, res.log
-    g = m.groups[gi]
-    thr = m.scenario.metrics.encirclement_threshold_m
-    ph = int(log.phase.max()) if phase is None else phase
-    sel = log.phase == ph
-    t = log.t[sel]
-    err = log.track_err[sel][:, g.members]
-    te = encirclement_time(t, err, thr)
-    out = {
-        "group": g.id,
-        "target": m.target_ids[g.target],
-        "agents": [m.ids[i] for i in g.members],
-        "gains": {"kp": g.kp, "kv": g.kv, **g.gain_info},
-        "phase": ph,
-        "encirclement_time_s": te,
-        "max_tracking_error_m": None,
-        "mean_tracking_error_m": None,
-    }
-    if te is not None:
-        after = err[t >= te]
-        out["max_tracking_error_m"] = float(after.max())
-        out["mean_tracking_error_m"] = float(after.mean())
-    # minimum distance involving this group's agents (3-D, logged rate)
-    out["min_distance_m"] = _fin(float(np.min(log.nn_dist[:, g.members]))) if m.n > 1 else None
-    out["final_tracking_error_m"] = float(log.track_err[-1, g.members].max())
-    out["final_speed_mps"] = float(np.linalg.norm(log.vel[-1, g.members], axis=1).max())
-    return out
+def log_metrics(res: SimResult) -> dict:
+    """The log's part of the metrics (:class:`~encircle.sim.reduce.MetricsReducer`): reduced while the run
+    went for a streamed log, else from the log's records in pieces."""
+    reduced = getattr(res.log, "reduced", None)
+    red = reduced["metrics"] if reduced else MetricsReducer(res.mission).run(res.log)
+    return red.result()
 
 
 def localization_metrics(res: SimResult) -> dict | None:
@@ -93,19 +76,10 @@ def localization_metrics(res: SimResult) -> dict | None:
 
 def compute_metrics(res: SimResult) -> dict:
     """The metrics dict written to ``metrics.json``."""
-    m, log, scn = res.mission, res.log, res.mission.scenario
-    groups = [group_metrics(res, gi) for gi in range(len(m.groups))]
-    tes = [g["encirclement_time_s"] for g in groups]
-    enc = None if any(x is None for x in tes) else max(tes)
-    ph = int(log.phase.max())
-    sel = log.phase == ph
-    hunters = np.nonzero(m.hunter)[0]
-    max_err = mean_err = None
-    if enc is not None:
-        err = log.track_err[sel][:, hunters][log.t[sel] >= enc]
-        max_err, mean_err = float(err.max()), float(err.mean())
+    m, scn = res.mission, res.mission.scenario
+    lm = log_metrics(res)
+    groups = lm["groups"]
     ct = res.control_time_s * 1e3
-    speeds = np.linalg.norm(log.vel[-1], axis=1)
     loc = localization_metrics(res)
     if loc is not None:
         for g in groups:
@@ -126,18 +100,18 @@ def compute_metrics(res: SimResult) -> dict:
         "min_distance_pair": [m.ids[i] for i in res.min_pair] if res.min_pair[0] >= 0 else None,
         "collisions": res.collisions_rs,
         "contacts": res.collisions_contact,
-        "encirclement_time_s": enc,
-        "max_tracking_error_m": max_err,
-        "mean_tracking_error_m": mean_err,
-        "final_max_speed_mps": float(speeds.max()),
-        "final_max_tracking_error_m": float(np.nanmax(log.track_err[-1])) if len(hunters) else None,
+        "encirclement_time_s": lm["encirclement_time_s"],
+        "max_tracking_error_m": lm["max_tracking_error_m"],
+        "mean_tracking_error_m": lm["mean_tracking_error_m"],
+        "final_max_speed_mps": lm["final_max_speed_mps"],
+        "final_max_tracking_error_m": lm["final_max_tracking_error_m"],
         "max_attitude_step_deg": {
             "roll": float(np.rad2deg(res.max_attitude_step[0])),
             "pitch": float(np.rad2deg(res.max_attitude_step[1])),
         },
-        "max_roll_deg": float(np.rad2deg(np.abs(log.euler[:, :, 0]).max())),
-        "max_pitch_deg": float(np.rad2deg(np.abs(log.euler[:, :, 1]).max())),
-        "limited_fraction": float(np.mean(log.limited != 0)),
+        "max_roll_deg": lm["max_roll_deg"],
+        "max_pitch_deg": lm["max_pitch_deg"],
+        "limited_fraction": lm["limited_fraction"],
         "control_time_ms": {
             "median": float(np.median(ct)),
             "p99": float(np.percentile(ct, 99)),

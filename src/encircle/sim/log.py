@@ -1,10 +1,16 @@
-"""The simulator's time series and result: :class:`SimLog` (in memory or as ``.npy`` memory maps on disk,
-``log.store``), :class:`SimResult`, and :func:`make_log` / :func:`log_bytes` to allocate and size them."""
+"""The simulator's time series and result: :class:`SimLog` (in memory or as ``.npy`` memory maps on disk),
+:class:`~encircle.sim.stream.StreamLog` (written to the run's tables as the run goes), :class:`SimResult`,
+and :func:`make_log` / :func:`log_bytes` to allocate and size them (``log.store``;
+:func:`encircle.sim.stream.open_log` opens any store).
+
+The simulator hands the log one record at a time, ``log.write(r, t=..., pos=..., ...)`` with the fields of
+:data:`LOG_FIELDS`, and calls ``log.close()`` at the end; whatever reads the log goes through
+``log.pieces()`` (consecutive records in pieces of bounded size), so the same code reads every store."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +35,32 @@ class SimLog:
     phase: np.ndarray  # (K,) phase index
     limited: np.ndarray  # (K, N) bit flags: 1 tilt, 2 thrust max, 4 thrust min, 8 accel/speed cap
     store_dir: str | None = None  # the .npy files when the log lives on disk (log.store)
+
+    def write(self, r: int, **row) -> None:
+        """Record r: one value per field of :data:`LOG_FIELDS` (arrays of the per-record shape)."""
+        for k, v in row.items():
+            getattr(self, k)[r] = v
+
+    def close(self) -> None:
+        if self.store_dir is not None:
+            for k in LOG_FIELDS:
+                a = getattr(self, k)
+                if isinstance(a, np.memmap):
+                    a.flush()
+
+    def pieces(self, rows: int = 2**19):
+        """``(r0, SimLog)`` views of consecutive records, about ``rows`` agent-records each."""
+        K, N = len(self.t), max(1, self.pos.shape[1])
+        B = max(1, rows // N)
+        for r0 in range(0, K, B):
+            yield r0, self.slice(r0, min(K, r0 + B))
+
+    def slice(self, a: int, b: int) -> SimLog:
+        return SimLog(**{k: getattr(self, k)[a:b] for k in LOG_FIELDS})
+
+    @property
+    def records(self) -> int:
+        return len(self.t)
 
 
 @dataclass
@@ -66,16 +98,28 @@ def log_bytes(K: int, N: int, M: int) -> int:
     return sum(K * int(np.prod(shape(N, M), dtype=np.int64)) * np.dtype(dt).itemsize for shape, dt, _ in LOG_FIELDS.values())
 
 
+def alloc_log(K: int, N: int, M: int) -> SimLog:
+    """An in-memory log of K records, filled as :data:`LOG_FIELDS` says."""
+    arrays: dict[str, Any] = {k: np.full((K, *shape(N, M)), fill, dtype=dt) for k, (shape, dt, fill) in LOG_FIELDS.items()}
+    return SimLog(**arrays)
+
+
+def resolve_store(cfg, K: int, N: int, M: int) -> str:
+    """``log.store`` with ``auto`` decided: in memory up to ``max_memory_mb``, else streamed to the tables."""
+    if cfg.store != "auto":
+        return cfg.store
+    return "stream" if log_bytes(K, N, M) > cfg.max_memory_mb * 2**20 else "memory"
+
+
 def make_log(cfg, K: int, N: int, M: int) -> SimLog:
-    """The run's time series: numpy arrays, or ``.npy`` files memory-mapped from ``cfg.dir`` (``log.store``).
-    On disk, each record is written through the map as the run goes; the pages are the kernel's to write
-    back and drop, so the process's own memory stays O(N) whatever the run's length."""
-    store = cfg.store
-    if store == "auto":
-        store = "disk" if log_bytes(K, N, M) > cfg.max_memory_mb * 2**20 else "memory"
+    """The run's time series as arrays (``log.store`` memory or disk): numpy arrays, or ``.npy`` files
+    memory-mapped from ``cfg.dir`` (each record is written through the map as the run goes; the pages are
+    the kernel's to write back and drop). ``sim.stream.open_log`` also opens a streamed log."""
+    store = resolve_store(cfg, K, N, M)
+    if store == "stream":
+        raise ValueError("log.store: stream is opened by encircle.sim.stream.open_log")
     if store == "memory":
-        arrays = {k: np.full((K, *shape(N, M)), fill, dtype=dt) for k, (shape, dt, fill) in LOG_FIELDS.items()}
-        return SimLog(**arrays, store_dir=None)
+        return alloc_log(K, N, M)
     import tempfile
     from pathlib import Path
 

@@ -9,8 +9,9 @@ from encircle.config.scenario import Scenario
 from encircle.control.law import Command, FormationRef
 from encircle.dynamics.base import StepInfo, SwarmState
 from encircle.sim.distances import nearest_and_close_pairs
-from encircle.sim.log import LOG_FIELDS, SimResult, make_log
+from encircle.sim.log import SimResult
 from encircle.sim.mission import Mission
+from encircle.sim.stream import open_log
 from encircle.sim.targets import TargetTruth
 
 
@@ -22,7 +23,7 @@ class Recorder:
         self.dec = scn.log.decimation
         self.Rs = scn.avoidance.Rs_m
         self.contact = scn.metrics.contact_distance_m
-        self.log = make_log(scn.log, (n_periods + self.dec - 1) // self.dec, mission.n, len(mission.targets))
+        self.log = open_log(scn.log, (n_periods + self.dec - 1) // self.dec, mission)
         self.ctl_time = np.zeros(n_periods)
         self.max_att = np.zeros(2)
         self._counters0 = mission.avoidance.counters()
@@ -58,18 +59,23 @@ class Recorder:
         nn = self._distances(state.pos)
         if k % self.dec:
             return
-        r, L = k // self.dec, self.log
-        L.t[r] = t
-        L.pos[r], L.vel[r], L.euler[r] = state.pos, state.vel, state.euler
-        L.cmd[r] = cmd.setpoint.accel
         slot = truth.p[self._tgt] + formation.p
         slot[~self.m.hunter] = np.nan
-        L.slot[r] = slot
-        L.target_pos[r], L.target_vel[r] = truth.p, truth.v
-        L.track_err[r] = np.hypot(state.pos[:, 0] - slot[:, 0], state.pos[:, 1] - slot[:, 1])
-        L.nn_dist[r] = nn
-        L.phase[r] = phase
-        L.limited[r] = cmd.limited
+        self.log.write(  # one record (sim.log: the store decides where it goes)
+            k // self.dec,
+            t=t,
+            pos=state.pos,
+            vel=state.vel,
+            euler=state.euler,
+            cmd=cmd.setpoint.accel,
+            slot=slot,
+            target_pos=truth.p,
+            target_vel=truth.v,
+            track_err=np.hypot(state.pos[:, 0] - slot[:, 0], state.pos[:, 1] - slot[:, 1]),
+            nn_dist=nn,
+            phase=phase,
+            limited=cmd.limited,
+        )
 
     def vehicle(self, info: StepInfo) -> None:
         self.max_att = np.maximum(self.max_att, info.max_attitude_step)
@@ -78,9 +84,7 @@ class Recorder:
         """The run's result; ``extra["avoidance"]`` holds the filter's event counts during this run."""
         now = self.m.avoidance.counters()
         extra = extra | {"avoidance": {k: v - self._counters0.get(k, 0) for k, v in now.items()}}
-        if self.log.store_dir is not None:
-            for k in LOG_FIELDS:
-                getattr(self.log, k).flush()
+        self.log.close()
         return SimResult(
             mission=self.m,
             log=self.log,

@@ -21,8 +21,9 @@ def plot_estimates(res, path: Path) -> None:
         ax.plot(ep[:, 1], ep[:, 0], "--", lw=1.2, label=f"{tid} filtered")
         raw = a["raw"][a["raw"][:, 2] == j]
         ax.plot(raw[::5, 4], raw[::5, 3], ".", ms=2, alpha=0.4, label=f"{tid} raw (1 in 5)")
-    for i in loop.recon:
-        ax.plot(res.log.pos[:, i, 1], res.log.pos[:, i, 0], ":", lw=1, color="gray")
+    pos = getattr(res.log, "pos", None)  # a streamed log keeps no positions: the paths are in the timeseries table
+    for i in loop.recon if pos is not None else []:
+        ax.plot(pos[:, i, 1], pos[:, i, 0], ":", lw=1, color="gray")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")

@@ -1,4 +1,4 @@
-"""The same page over a recording (``*.encrec``) or a finished simulation's output folder (``timeseries.csv``):
+"""The same page over a recording (``*.encrec``) or a finished simulation's output folder (``timeseries``):
 ``load_frames`` turns either into arrays on the control grid, ``ReplayPlayer`` plays them (play, pause,
 speed, seek, from the page) and publishes the same snapshots as the live ground station.
 
@@ -7,13 +7,12 @@ lat/lon/alt -> NED with pymap3d about the recorded origin), its mode is that mes
 ground station's recorded ``lost`` / ``back`` events (else: after its last state), link age is the time
 since the last message the ground station received from it, rejected counters come from running the
 validator over the recording on its reception times, target estimates are the recorded TARGET messages,
-commands the recorded command events. A simulation folder: the rows of ``timeseries.csv`` / ``targets.csv``
-(every agent flying, no link).
+commands the recorded command events. A simulation folder: the rows of its ``timeseries`` / ``targets``
+tables, Parquet or CSV (every agent flying, no link).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -242,52 +241,48 @@ def _command_events(evs: list[dict]) -> list[dict]:
     )
 
 
-def _num(x: str) -> float:
-    try:
-        return float(x)
-    except ValueError:
-        return math.nan
+def _index(names: np.ndarray, order: list[str]) -> np.ndarray:
+    """Each name's position in ``order`` (−1 for names not there)."""
+    lut = {x: i for i, x in enumerate(order)}
+    uniq, inv = np.unique(names.astype(str), return_inverse=True)
+    return np.array([lut.get(str(u), -1) for u in uniq], dtype=np.intp)[inv] if len(uniq) else np.zeros(0, np.intp)
 
 
 def frames_from_dir(folder: str | Path) -> Frames:
-    """A finished simulation's (or replay's) output folder: ``timeseries.csv``, ``targets.csv``, ``scenario.json``."""
+    """A finished simulation's (or replay's) output folder: ``timeseries`` and ``targets`` (Parquet or CSV,
+    read by :mod:`encircle.sim.tables`), ``scenario.json``."""
     from encircle.config.scenario import load_scenario_dict
     from encircle.sim.mission import build_mission
+    from encircle.sim.tables import read_table, table_path
 
     folder = Path(folder)
     scn = load_scenario_dict(json.loads((folder / "scenario.json").read_text()), str(folder / "scenario.json"))
     m = build_mission(scn)
     N = m.n
-    index = {a: i for i, a in enumerate(m.ids)}
-    rows: dict[float, dict] = {}
-    with (folder / "timeseries.csv").open(newline="") as fh:
-        for r in csv.DictReader(fh):
-            i = index.get(r["agent"])
-            if i is None:
-                continue
-            rows.setdefault(float(r["t_s"]), {})[i] = r
-    t = np.array(sorted(rows))
+    cols = ["t_s", "agent", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps", "slot_n_m", "slot_e_m", "track_err_m", "nn_dist_m"]
+    ts = read_table(folder, "timeseries", cols)
+    i = _index(ts["agent"], list(m.ids))
+    keep = i >= 0
+    t, k = np.unique(np.round(ts["t_s"][keep], 9), return_inverse=True)
+    i = i[keep]
     K = len(t)
     pos, vel = np.full((K, N, 3), np.nan), np.zeros((K, N, 3))
     slot, err, nn = np.full((K, N, 2), np.nan), np.full((K, N), np.nan), np.full((K, N), np.inf)
-    for k, tk in enumerate(t):
-        for i, r in rows[tk].items():
-            pos[k, i] = (_num(r["n_m"]), _num(r["e_m"]), _num(r["d_m"]))
-            vel[k, i] = (_num(r["vn_mps"]), _num(r["ve_mps"]), _num(r["vd_mps"]))
-            slot[k, i] = (_num(r["slot_n_m"]), _num(r["slot_e_m"]))
-            err[k, i] = _num(r["track_err_m"])
-            nn[k, i] = _num(r["nn_dist_m"])
+    pos[k, i] = np.column_stack([ts[c][keep] for c in ("n_m", "e_m", "d_m")])
+    vel[k, i] = np.column_stack([ts[c][keep] for c in ("vn_mps", "ve_mps", "vd_mps")])
+    slot[k, i] = np.column_stack([ts[c][keep] for c in ("slot_n_m", "slot_e_m")])
+    err[k, i] = ts["track_err_m"][keep]
+    nn[k, i] = ts["nn_dist_m"][keep]
+    del ts
     M = len(m.target_ids)
     tpos = np.full((K, M, 2), np.nan)
-    tp = folder / "targets.csv"
-    if tp.exists():
-        tix = {x: j for j, x in enumerate(m.target_ids)}
-        kix = {round(x, 3): k for k, x in enumerate(t)}
-        with tp.open(newline="") as fh:
-            for r in csv.DictReader(fh):
-                kt, jt = kix.get(round(float(r["t_s"]), 3)), tix.get(r["target"])
-                if kt is not None and jt is not None:
-                    tpos[kt, jt] = (_num(r["n_m"]), _num(r["e_m"]))
+    if table_path(folder, "targets") is not None:
+        tg = read_table(folder, "targets", ["t_s", "target", "n_m", "e_m"])
+        j = _index(tg["target"], list(m.target_ids))
+        kt = np.searchsorted(t, np.round(tg["t_s"], 9))
+        ok = (j >= 0) & (kt < K)
+        ok[ok] &= np.isclose(t[kt[ok]], tg["t_s"][ok], atol=5e-4)
+        tpos[kt[ok], j[ok]] = np.column_stack([tg["n_m"][ok], tg["e_m"][ok]])
     origin = DEFAULT_ORIGIN
     mj = folder / "metrics.json"
     if mj.exists():
@@ -321,10 +316,12 @@ def frames_from_dir(folder: str | Path) -> Frames:
 
 
 def load_frames(path: str | Path, agent_logs: str | Path | None = None) -> Frames:
+    from encircle.sim.tables import table_path
+
     p = Path(path)
     if p.is_dir():
-        if not (p / "timeseries.csv").exists():
-            raise ValueError(f"{p}: no timeseries.csv (not a simulation output folder)")
+        if table_path(p, "timeseries") is None:
+            raise ValueError(f"{p}: no timeseries.parquet or timeseries.csv (not a simulation output folder)")
         return frames_from_dir(p)
     return frames_from_record(p, agent_logs)
 

@@ -1,0 +1,162 @@
+"""The log written as the run goes (``log.store: stream``): every few records become one row group of the
+run's ``timeseries`` / ``targets`` / ``distance`` tables (:mod:`encircle.sim.tables`, ``log.format``) and are
+fed to the reducers (metrics, pair minima, figures, :mod:`encircle.sim.reduce`); only one such piece and
+what the reducers keep is ever in memory. :func:`record_pieces` is also
+what writes an in-memory log's tables, piece by piece, so both stores write the same rows."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from encircle.sim.log import SimLog, alloc_log, make_log, resolve_store
+from encircle.sim.mission import Mission
+from encircle.sim.reduce import FigureReducer, MetricsReducer, PairMinima
+from encircle.sim.tables import PIECE_ROWS, TableWriter
+
+#: the tables that come from the time series, one row group per piece
+LOG_TABLES = ("timeseries", "targets", "distance")
+
+
+class Labels:
+    """The id columns' names and each agent's codes into them (built once per mission)."""
+
+    def __init__(self, m: Mission):
+        self.ids = list(m.ids)
+        self.roles = sorted({str(r) for r in m.roles})
+        self.role_code = np.array([self.roles.index(str(r)) for r in m.roles], np.int32)
+        self.groups = [g.id for g in m.groups] + [""]
+        self.group_code = np.where(m.group_of >= 0, m.group_of, len(m.groups)).astype(np.int32)
+        self.targets = list(m.target_ids)
+
+
+def record_pieces(L: SimLog, m: Mission, labels: Labels) -> dict[str, dict]:
+    """The rows of ``timeseries`` (per record and agent), ``targets`` (per record and target) and
+    ``distance`` (per record) for the records of ``L``."""
+    S, N = L.pos.shape[:2]
+    M = L.target_pos.shape[1]
+    agent = np.tile(np.arange(N, dtype=np.int32), S)
+    pos, vel, eu, cmd = (np.asarray(getattr(L, k)).reshape(-1, 3) for k in ("pos", "vel", "euler", "cmd"))
+    slot = np.asarray(L.slot).reshape(-1, 3)
+    ts = {
+        "t_s": np.repeat(L.t, N),
+        "agent": (agent, labels.ids),
+        "role": (labels.role_code[agent], labels.roles),
+        "group": (labels.group_code[agent], labels.groups),
+        "n_m": pos[:, 0],
+        "e_m": pos[:, 1],
+        "d_m": pos[:, 2],
+        "vn_mps": vel[:, 0],
+        "ve_mps": vel[:, 1],
+        "vd_mps": vel[:, 2],
+        "roll_rad": eu[:, 0],
+        "pitch_rad": eu[:, 1],
+        "yaw_rad": eu[:, 2],
+        "cmd_n_mps2": cmd[:, 0],
+        "cmd_e_mps2": cmd[:, 1],
+        "cmd_d_mps2": cmd[:, 2],
+        "slot_n_m": slot[:, 0],
+        "slot_e_m": slot[:, 1],
+        "track_err_m": np.asarray(L.track_err).reshape(-1),
+        "nn_dist_m": np.asarray(L.nn_dist).reshape(-1),
+        "limited_flags": np.asarray(L.limited).reshape(-1),
+    }
+    tp, tv = np.asarray(L.target_pos), np.asarray(L.target_vel)
+    tg = {
+        "t_s": np.repeat(L.t, M),
+        "target": (np.tile(np.arange(M, dtype=np.int32), S), labels.targets),
+        "n_m": tp[:, :, 0].reshape(-1),
+        "e_m": tp[:, :, 1].reshape(-1),
+        "vn_mps": tv[:, :, 0].reshape(-1),
+        "ve_mps": tv[:, :, 1].reshape(-1),
+    }
+    dist = {"t_s": np.asarray(L.t), "min_pair_distance_m": np.asarray(L.nn_dist).min(axis=1) if N > 1 else np.full(S, np.nan)}
+    return {"timeseries": ts, "targets": tg, "distance": dist}
+
+
+def write_log_tables(log: SimLog, m: Mission, folder: Path, fmt: str) -> list[Path]:
+    """An in-memory (or memory-mapped) log's tables, written piece by piece."""
+    labels = Labels(m)
+    writers = {name: TableWriter(folder, name, fmt) for name in LOG_TABLES}  # type: ignore[arg-type]
+    try:
+        for _, piece in log.pieces():
+            for name, cols in record_pieces(piece, m, labels).items():
+                writers[name].write(cols)
+    except BaseException:
+        for w in writers.values():
+            w.abort()
+        raise
+    return [w.close() for w in writers.values()]
+
+
+def open_log(cfg, K: int, m: Mission):
+    """The log of a run of K records (``log.store``): a :class:`StreamLog` for ``stream``, else
+    :func:`~encircle.sim.log.make_log`'s arrays."""
+    N, M = m.n, len(m.targets)
+    if resolve_store(cfg, K, N, M) == "stream":
+        return StreamLog(cfg, K, m)
+    return make_log(cfg, K, N, M)
+
+
+class StreamLog:
+    """A log that lives in the run's tables (see the module docstring): ``reduced`` holds the reducers, whose
+    results the metrics, ``pair_min_distance`` and the figures use; ``files`` are the tables, in
+    ``store_dir``. Nothing it keeps grows with the number of records."""
+
+    def __init__(self, cfg, K: int, m: Mission):
+        folder = Path(cfg.dir) if cfg.dir else Path(tempfile.mkdtemp(prefix="encircle-log-"))
+        folder.mkdir(parents=True, exist_ok=True)
+        self.store_dir = str(folder)
+        self.m, self.K, self.fmt = m, K, cfg.format
+        N, M = m.n, len(m.targets)
+        self.B = max(1, min(K, PIECE_ROWS // max(1, N)))
+        self.buf = alloc_log(self.B, N, M)
+        self.labels = Labels(m)
+        self.writers = {name: TableWriter(folder, name, self.fmt) for name in LOG_TABLES}
+        self.reduced: dict[str, Any] = {"metrics": MetricsReducer(m), "pairs": PairMinima(m), "figures": FigureReducer(m, K)}
+        self.r0 = 0  # first record in the buffer
+        self.n = 0  # records written so far
+        self.closed = False
+
+    @property
+    def records(self) -> int:
+        return self.n
+
+    @property
+    def files(self) -> list[Path]:
+        return [w.path for w in self.writers.values()]
+
+    def write(self, r: int, **row) -> None:
+        b = r - self.r0
+        if not 0 <= b < self.B:
+            raise IndexError(f"record {r}: the stream log takes records in order (next {self.r0 + self.B})")
+        self.buf.write(b, **row)
+        self.n = max(self.n, r + 1)
+        if b + 1 == self.B:
+            self._flush(self.B)
+
+    def _flush(self, n: int) -> None:
+        if n <= 0:
+            return
+        piece = self.buf.slice(0, n)
+        for name, cols in record_pieces(piece, self.m, self.labels).items():
+            self.writers[name].write(cols)
+        for red in self.reduced.values():
+            red.update(self.r0, piece)
+        self.r0 += n
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self._flush(self.n - self.r0)
+        for w in self.writers.values():
+            w.close()
+        self.closed = True
+
+    def abort(self) -> None:
+        for w in self.writers.values():
+            w.abort()
+        self.closed = True
