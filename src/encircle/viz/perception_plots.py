@@ -22,8 +22,9 @@ def plot_estimates(res, path: Path) -> None:
         raw = a["raw"][a["raw"][:, 2] == j]
         ax.plot(raw[::5, 4], raw[::5, 3], ".", ms=2, alpha=0.4, label=f"{tid} raw (1 in 5)")
     pos = getattr(res.log, "pos", None)  # a streamed log keeps no positions: the paths are in the timeseries table
-    for i in loop.recon if pos is not None else []:
-        ax.plot(pos[:, i, 1], pos[:, i, 0], ":", lw=1, color="gray")
+    if pos is not None:
+        for i in loop.recon:
+            ax.plot(pos[:, i, 1], pos[:, i, 0], ":", lw=1, color="gray")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")
