@@ -199,7 +199,9 @@ def test_piecewise_metrics_match_the_whole_table_definitions(K, piece, switch, s
     assert got["max_roll_deg"] == ref["roll"] and got["limited_fraction"] == pytest.approx(ref["limited"], rel=1e-12)
 
 
-def test_pair_minima_in_pieces_are_the_minima_over_every_record():
+def test_pair_minima_in_pieces_are_the_minima_over_every_record(monkeypatch):
+    import encircle.sim.reduce as reduce
+
     res = simulate(load_scenario("paper-formation-change", {"duration_s": 6.0, "vehicle.model": "point_mass"}))
     m, L = res.mission, res.log
     whole = PairMinima(m)
@@ -207,8 +209,12 @@ def test_pair_minima_in_pieces_are_the_minima_over_every_record():
     pieces = PairMinima(m)
     for r0 in range(0, len(L.t), 13):
         pieces.update(r0, L.slice(r0, r0 + 13))
-    a, b = whole.table(), pieces.table()
+    monkeypatch.setattr(reduce, "LARGE_SWARM", 0)  # the spatial hash of large swarms finds the same pairs
+    hashed = PairMinima(m).run(L)
+    a, b, c = whole.table(), pieces.table(), hashed.table()
     np.testing.assert_array_equal(a["min_distance_m"], b["min_distance_m"])
+    np.testing.assert_array_equal(a["min_distance_m"], c["min_distance_m"])
+    np.testing.assert_array_equal(a["t_s"], c["t_s"])
     i, j = a["agent_a"][0][0], a["agent_b"][0][0]  # (codes, ids)
     d = np.linalg.norm(L.pos[:, i] - L.pos[:, j], axis=1)
     assert a["min_distance_m"][0] == d.min() and a["t_s"][0] == L.t[np.argmin(d)]

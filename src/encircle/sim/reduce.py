@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from encircle.sim.distances import LARGE_SWARM
+
 if TYPE_CHECKING:
     from encircle.sim.log import SimLog
     from encircle.sim.mission import Mission
@@ -184,26 +186,40 @@ class PairMinima:
         self.d = np.zeros(0)
         self.t = np.zeros(0)
 
-    def update(self, r0: int, L: SimLog) -> None:
+    def _pairs(self, P: np.ndarray) -> np.ndarray:
+        if self.N > LARGE_SWARM:
+            try:
+                from encircle.kernels import fast_pairs_within
+            except ImportError:  # pragma: no cover - numba not installed
+                pass
+            else:  # the spatial hash: an O(N) pass; candidates, filtered on the distance below
+                return fast_pairs_within(P, self.radius * (1 + 1e-9))
         from scipy.spatial import cKDTree
 
+        return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
+
+    def update(self, r0: int, L: SimLog) -> None:
         for k in range(len(L.t)):
             P = np.asarray(L.pos[k], dtype=np.float64)
-            pairs = cKDTree(P).query_pairs(self.radius, output_type="ndarray")
+            pairs = self._pairs(P)
             if len(pairs) == 0:
                 continue
             d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
-            self._merge(pairs[:, 0].astype(np.int64) * self.N + pairs[:, 1], d, float(L.t[k]))
-
-    def _merge(self, keys: np.ndarray, d: np.ndarray, t: float) -> None:
-        allk = np.concatenate([self.keys, keys])
-        alld = np.concatenate([self.d, d])
-        allt = np.concatenate([self.t, np.full(len(keys), t)])
-        o = np.lexsort((np.arange(len(allk)), alld, allk))  # per key: smallest distance, earliest first
-        allk, alld, allt = allk[o], alld[o], allt[o]
-        first = np.ones(len(allk), bool)
-        first[1:] = allk[1:] != allk[:-1]
-        self.keys, self.d, self.t = allk[first], alld[first], allt[first]
+            ok = d <= self.radius
+            keys, d = pairs[ok, 0].astype(np.int64) * self.N + pairs[ok, 1], d[ok]
+            at = np.searchsorted(self.keys, keys)
+            seen = at < len(self.keys)
+            seen[seen] = self.keys[at[seen]] == keys[seen]
+            closer = np.zeros(len(keys), bool)
+            closer[seen] = d[seen] < self.d[at[seen]]  # strictly: the earliest time of the minimum stays
+            self.d[at[closer]], self.t[at[closer]] = d[closer], float(L.t[k])
+            if not seen.all():
+                new = ~seen
+                allk = np.concatenate([self.keys, keys[new]])
+                o = np.argsort(allk, kind="stable")
+                self.keys = allk[o]
+                self.d = np.concatenate([self.d, d[new]])[o]
+                self.t = np.concatenate([self.t, np.full(int(new.sum()), float(L.t[k]))])[o]
 
     def run(self, log: SimLog) -> PairMinima:
         for r0, piece in log.pieces():
