@@ -43,7 +43,10 @@ def scale_scenario(n_groups: int, per_group: int = 20, duration_s: float = 30.0,
         cn, ce = r * 60.0, c * 60.0
         v = rng.uniform(-0.5, 0.5, 2)
         targets.append(
-            {"id": f"T{g}", "trajectory": {"type": "constant_velocity", "start_m": [cn, ce], "velocity_mps": [float(v[0]), float(v[1])]}}
+            {
+                "id": f"T{g}",
+                "trajectory": {"type": "constant_velocity", "start_m": [cn, ce], "velocity_mps": [float(v[0]), float(v[1])]},
+            }
         )
         ids = []
         for a in range(per_group):
@@ -80,7 +83,9 @@ def child(args) -> None:
 
     work = Path(args.work)
     scn_path = work / "scenario.yaml"
-    scn_path.write_text(yaml.safe_dump(scale_scenario(args.groups, args.per_group, args.duration, fmt=args.format), sort_keys=False))
+    scn_path.write_text(
+        yaml.safe_dump(scale_scenario(args.groups, args.per_group, args.duration, fmt=args.format), sort_keys=False)
+    )
     timers = {"flush_s": 0.0, "simulate_s": 0.0, "write_run_s": 0.0}
     flush0, sim0, wr0 = StreamLog._flush, runner.simulate, output.write_run
 
@@ -164,7 +169,9 @@ def main() -> None:
     if args.child:
         child(args)
         return
-    print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min), {os.cpu_count()} cores")
+    print(
+        f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min), {os.cpu_count()} cores"
+    )
     rows = []
     for i, d in enumerate(float(x) for x in args.durations.split(",")):
         with tempfile.TemporaryDirectory(prefix="bench-outputs-") as work:

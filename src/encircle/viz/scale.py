@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.colors import LogNorm
 
 from encircle.viz.plots import GROUP_COLORS
@@ -188,29 +187,36 @@ def write_scale_figures(res: SimResult, d: FigureData, folder: Path) -> list[Pat
 
 def write_scale_animation(res: SimResult, d: FigureData, path: Path, fps: int = 8, progress=None) -> Path:
     """Top-down animation: the density of all agents per frame, the sampled agents with trails, the
-    targets, and the agents within Rc of another in red."""
+    targets, and the agents within Rc of another in red. The axes are drawn once; each frame redraws only
+    what moves (blitting) and goes to the GIF through Pillow."""
+    from PIL import Image
+
     m = res.mission
     ext = _extent(d)
     bins = _bins(ext)
     F = len(d.frame_t)
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    fig, ax = plt.subplots(figsize=(5.5, 5.5), dpi=80)
     H0 = _density(d.frame_pos[0, :, 1], d.frame_pos[0, :, 0], ext, bins)
     vmax = max(2.0, float(np.percentile(H0[H0 > 0], 99)) if (H0 > 0).any() else 2.0)
-    im = ax.imshow(H0, origin="lower", extent=ext, cmap="Greys", norm=LogNorm(vmin=1, vmax=vmax), aspect="equal")
+    im = ax.imshow(H0, origin="lower", extent=ext, cmap="Greys", norm=LogNorm(vmin=1, vmax=vmax), aspect="equal", animated=True)
     colors = [_color(m, i) for i in d.sample]
-    dots = ax.scatter(d.frame_pos[0, d.sample, 1], d.frame_pos[0, d.sample, 0], c=colors, s=16, zorder=3)
-    near = ax.scatter([], [], c="r", s=2, zorder=2)
-    tg = ax.scatter(d.frame_targets[0, :, 1], d.frame_targets[0, :, 0], c="k", marker="*", s=20, zorder=2)
-    trails = [ax.plot([], [], color=c, lw=0.8, alpha=0.8)[0] for c in colors]
+    dots = ax.scatter(d.frame_pos[0, d.sample, 1], d.frame_pos[0, d.sample, 0], c=colors, s=16, zorder=3, animated=True)
+    near = ax.scatter(np.zeros(0), np.zeros(0), c="r", s=2, zorder=2, animated=True)
+    tg = ax.scatter(d.frame_targets[0, :, 1], d.frame_targets[0, :, 0], c="k", marker="*", s=20, zorder=2, animated=True)
+    trails = [ax.plot([], [], color=c, lw=0.8, alpha=0.8, animated=True)[0] for c in colors]
     ax.set_xlim(ext[0], ext[1])
     ax.set_ylim(ext[2], ext[3])
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    title = ax.set_title("")
+    title = ax.set_title(" ", fontsize=8)
+    title.set_animated(True)
+    fig.tight_layout()
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)  # type: ignore[attr-defined]
     Rc = m.scenario.max_Rc_m
     ntrail = 12
-
-    def update(f):
+    frames = []
+    for f in range(F):
         P = d.frame_pos[f]
         im.set_data(_density(P[:, 1], P[:, 0], ext, bins))
         dots.set_offsets(P[d.sample][:, [1, 0]])
@@ -225,12 +231,13 @@ def write_scale_animation(res: SimResult, d: FigureData, path: Path, fps: int = 
             f"{m.scenario.name}  t = {d.frame_t[f]:5.1f} s  {m.n} agents, {int(close.sum())} within Rc  "
             f"min dist {float(np.min(d.frame_nn[f])):.2f} m"
         )
-        title.set_fontsize(8)
+        fig.canvas.restore_region(background)  # type: ignore[attr-defined]
+        for a in (im, near, tg, *trails, dots, title):
+            ax.draw_artist(a)
+        rgb = np.asarray(fig.canvas.buffer_rgba())[:, :, :3]  # type: ignore[attr-defined]
+        frames.append(Image.fromarray(np.ascontiguousarray(rgb)).convert("P", palette=Image.Palette.ADAPTIVE))
         if progress is not None:
             progress(f + 1, F)
-        return im, dots, near, tg, title, *trails
-
-    anim = FuncAnimation(fig, update, frames=F, blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps), dpi=80)
     plt.close(fig)
+    frames[0].save(str(path), save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     return Path(path)
