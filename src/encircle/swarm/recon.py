@@ -303,24 +303,22 @@ class ReconPerception:
 
             refine_by_box_fit(dets, pts, pose.pos_ned, pose.euler, intr, mount, float(pose.pos_ned[2] + pose.height_agl_m))
         sig_att = np.deg2rad(np.asarray(prof.pose.attitude_sigma_deg, float))
-        cov = np.concatenate(
-            [
-                localization_covariance(
-                    px[q : q + 1],
-                    pose.pos_ned,
-                    pose.euler,
-                    intr,
-                    mount,
-                    max(prof.detection.pixel_sigma_px, 0.5),
-                    sig_att,
-                    prof.pose.position_sigma_h_m,
-                    prof.pose.height_sigma_m,
-                    target_height_m=float(th[q]),
-                    iota_ht=cfg.iota_ht,
-                )
-                for q in range(D)
-            ]
-        )
+        cov = np.full((D, 2, 2), np.nan)
+        for h in np.unique(th):  # one (vectorized) Jacobian per target height, usually one class
+            sel = th == h
+            cov[sel] = localization_covariance(
+                px[sel],
+                pose.pos_ned,
+                pose.euler,
+                intr,
+                mount,
+                max(prof.detection.pixel_sigma_px, 0.5),
+                sig_att,
+                prof.pose.position_sigma_h_m,
+                prof.pose.height_sigma_m,
+                target_height_m=float(h),
+                iota_ht=cfg.iota_ht,
+            )
         return pts, cov
 
     def summary(self) -> dict:
@@ -335,10 +333,14 @@ class ReconPerception:
 
 class ReconWorker:
     """Runs :meth:`ReconPerception.step` in its own thread at up to ``rate_hz`` (free-running agents),
-    so that a slow detector never delays the agent's own 20 Hz control."""
+    so that a slow detector never delays the agent's own 20 Hz control. It never takes more than
+    ``max_duty`` of the time (after a frame that took p seconds it waits at least p·(1 − d)/d): the
+    perception shares the interpreter with the control loop, and a detector slower than the frame rate
+    must lower the detection rate, not starve the vehicle's control."""
 
-    def __init__(self, perception: ReconPerception, rate_hz: float):
+    def __init__(self, perception: ReconPerception, rate_hz: float, max_duty: float = 0.5):
         self.p, self.period = perception, 1.0 / float(rate_hz)
+        self.max_duty = float(max_duty)
         self.stop = threading.Event()
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="recon", daemon=True)
@@ -348,16 +350,17 @@ class ReconWorker:
 
     def _run(self) -> None:
         nxt = self.p.clock()
+        rest = (1.0 - self.max_duty) / self.max_duty
         try:
             while not self.stop.is_set():
+                c0 = time.perf_counter()
                 self.p.step()
+                busy = time.perf_counter() - c0
                 nxt += self.period
-                wait = nxt - self.p.clock()
-                if wait > 0:
-                    self.stop.wait(wait)
-                else:
+                wait = max(nxt - self.p.clock(), busy * rest, 0.002)
+                if nxt < self.p.clock():
                     nxt = self.p.clock()
-                    self.stop.wait(0.002)
+                self.stop.wait(wait)
         except BaseException as exc:  # surfaced by the agent's loop
             self.error = exc
 

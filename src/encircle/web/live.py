@@ -226,6 +226,8 @@ class LiveWeb:
             "agents": agents,
             "targets": targets,
             "estimates": estimates,
+            "tracks": gs.tracks(now) if hasattr(gs, "tracks") else [],  # fused, no truth (swarm/ground.py)
+            "recon": gs.recon_links(now) if hasattr(gs, "recon_links") else [],
             "dmin": f(dmin),
             "groups": groups,
             "commands": self._commands(now),

@@ -130,6 +130,27 @@
     }
     S.snap = s;
     S.dirty = true;
+    renderTargets(s);
+  }
+  // fused target tracks and the reconnaissance agents' rate / latency (swarm/ground.py; no truth)
+  function renderTargets(s) {
+    const fill = (id, rows) => {
+      const t = $(id); if (!t) return;
+      t.hidden = rows.length === 0;
+      const tb = t.querySelector("tbody"); tb.innerHTML = "";
+      for (const r of rows) {
+        const tr = document.createElement("tr");
+        tr.dataset.key = r[0];
+        r.forEach((c, k) => { const td = document.createElement("td"); td.textContent = c; if (k > 1) td.className = "num"; tr.appendChild(td); });
+        if (r[1] === "lost") tr.className = "lost";
+        tb.appendChild(tr);
+      }
+    };
+    fill("tracks", (s.tracks || []).filter((x) => x.target !== null).map((x) => [
+      x.target, x.status, x.age_s.toFixed(2), Math.sqrt(Math.max(0, x.cov[0] + x.cov[2])).toFixed(3), x.sources.join(" ")]));
+    fill("recon", (s.recon || []).map((r) => [
+      r.agent, r.rate_hz.toFixed(1),
+      (r.latency_p50_s === null ? "–" : (1e3 * r.latency_p50_s).toFixed(0)) + " / " + (r.latency_p99_s === null ? "–" : (1e3 * r.latency_p99_s).toFixed(0))]));
   }
   function onReply(r) {
     const q = S.reqs[r.req];
@@ -414,6 +435,18 @@
         ctx.beginPath(); ctx.ellipse(x, y, rx, Math.max(ry, 0.5), ang - Math.PI / 2, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
       }
       ctx.beginPath(); ctx.moveTo(x - 5, y - 5); ctx.lineTo(x + 5, y + 5); ctx.moveTo(x + 5, y - 5); ctx.lineTo(x - 5, y + 5); ctx.stroke();
+    }
+    // fused tracks: 95 % ellipse of the fused position covariance (dashed; red when lost)
+    for (const tk of s.tracks || []) {
+      const x = toX(tk.e, W), y = toY(tk.n, H);
+      const [snn, sne, see] = tk.cov.map((c) => c || 0);
+      const tr = snn + see, det = snn * see - sne * sne;
+      const l1 = tr / 2 + Math.sqrt(Math.max(0, tr * tr / 4 - det)), l2 = Math.max(0, tr - l1);
+      const k95 = Math.sqrt(5.991), ang = 0.5 * Math.atan2(2 * sne, snn - see);
+      ctx.setLineDash([4, 3]); ctx.lineWidth = 1.4; ctx.strokeStyle = tk.status === "lost" ? "#c62828" : "#6a1b9a";
+      ctx.beginPath(); ctx.ellipse(x, y, Math.max(k95 * Math.sqrt(l1) * v.s, 3), Math.max(k95 * Math.sqrt(l2) * v.s, 3), ang - Math.PI / 2, 0, 2 * Math.PI); ctx.stroke();
+      ctx.setLineDash([]);
+      if (showLabels && tk.target) { ctx.fillStyle = ctx.strokeStyle; ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "left"; ctx.textBaseline = "top"; ctx.fillText(tk.target + (tk.status === "lost" ? " lost" : ""), x + 9, y + 4); }
     }
     // slots
     if (showSlots) {
