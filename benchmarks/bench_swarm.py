@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """``encircle bench`` as a script: sets the single-thread environment before numpy/numba load.
 
-    NUMBA_NUM_THREADS=1 python benchmarks/bench_swarm.py [--quick] [--out runs/bench] [--n 5,100] [--peers]
+    python benchmarks/bench_swarm.py [--runner [--full]] [--quick] [--out runs/bench] [--n 5,100] [--peers]
         [--peers-only] [--long-run 100000]
 
 Same options as ``encircle bench``; ``--peers`` also times crazyflow and rotorpy in their own venvs
@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-for _v in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # numba threads: the command sets them
     os.environ.setdefault(_v, "1")
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -6,7 +6,6 @@ standalone."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import typer
@@ -42,9 +41,45 @@ def bench_cmd(
         "from the package index) and write peers.csv/.md/.png with the ratios",
     ),
     peers_dir: Path = typer.Option(Path("build/peers"), "--peers-dir", help="where the peers' venvs live"),
+    runner: bool = typer.Option(
+        False,
+        "--runner",
+        help="instead: wall time per simulated second of a scenario (N hunters in groups of 20) through simulate() and "
+        "encircle run (outputs written), next to the kernels alone (1 and all threads) and, with --peers, crazyflow; "
+        "N = 10,100,1000,10000 (--n for others, --full for 100,000 too); runner.csv/.md/.json/.png",
+    ),
+    full: bool = typer.Option(False, "--full", help="--runner: N up to 100,000"),
+    runner_s: float = typer.Option(10.0, "--runner-duration", min=0.05, help="--runner: simulated seconds per N"),
+    cli_max_n: int | None = typer.Option(None, "--cli-max-n", help="--runner: time encircle run only up to this N"),
+    no_cli: bool = typer.Option(False, "--no-cli", help="--runner: skip encircle run"),
+    no_outputs: bool = typer.Option(
+        False, "--no-outputs", help="--runner: the encircle run child stops before writing the time series (metrics.json only)"
+    ),
 ):
-    """Time one 20 Hz period (law + dynamics), the law alone and the pair force alone, numpy vs numba, single thread."""
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+    """Time one 20 Hz period (law + dynamics), the law alone and the pair force alone, numpy vs numba, single
+    thread; with --runner, whole scenarios through simulate() and encircle run."""
+    if runner:
+        from encircle.experiments import runner_bench as RB
+
+        rns = _ns(n) if n else (RB.FULL_RUNNER_NS if full else RB.QUICK_RUNNER_NS)
+        res = RB.run_runner_bench(
+            rns,
+            runner_s,
+            cli=not no_cli,
+            cli_max_n=cli_max_n,
+            outputs=not no_outputs,
+            peers=peers,
+            peers_dir=peers_dir,
+            work=out / "runs",
+            log=lambda s: typer.echo(s, err=True),
+        )
+        files = RB.write_runner_bench(res, out)
+        typer.echo((out / "runner.md").read_text())
+        typer.echo(f"results in {out} ({', '.join(f.name for f in files)})")
+        return
+    import numba
+
+    numba.set_num_threads(1)  # the per-period figures are single-thread (--runner compares 1 and all threads)
     from encircle.experiments import bench as B
 
     bs = tuple(b.strip() for b in backends.split(",") if b.strip())

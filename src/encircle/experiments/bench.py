@@ -10,8 +10,9 @@ out of their slots). One period is exactly the runner's
 chain (``control/law.py``): nominal_command → Hooke filter (Eq. 5, Eq. 35) → finalize (caps, Eq. 36)
 → rigid body (12.5 RK4 steps of 4 ms per period on the model clock, attitude loop at 250 Hz).
 
-Timings are medians over repetitions on an evolving state, single-threaded (the kernels have no
-parallel loops; ``NUMBA_NUM_THREADS=1`` is set by the command and the script).
+Timings are medians over repetitions on an evolving state, single-threaded (``encircle bench`` sets
+numba to one thread, so the single-thread kernels run; ``encircle bench --runner``,
+:mod:`encircle.experiments.runner_bench`, compares one thread with all of them).
 
 ``long_run`` is the memory mode for big N: a streamed, decimated log (a subset of agents' time
 series in ``.npy`` memmaps plus per-record swarm-wide summaries) instead of the runner's in-memory
@@ -289,6 +290,7 @@ def machine_info() -> dict:
         "scipy": scipy.__version__,
         "numba": numba.__version__,
         "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS"),
+        "numba_threads": numba.get_num_threads(),
         "platform": platform.platform(),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

@@ -118,5 +118,6 @@ def compute_metrics(res: SimResult) -> dict:
             "max": float(ct.max()),
         },
         "wall_time_s": res.wall_time_s,
+        "timing_s": res.extra.get("timing_s", {}),  # wall time of the control law, vehicle model, distance check
         "groups": groups,
     }

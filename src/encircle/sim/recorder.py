@@ -3,6 +3,8 @@ below Rs and below the contact distance) and the log rows at the logging rate (d
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from encircle.config.scenario import Scenario
@@ -25,6 +27,7 @@ class Recorder:
         self.contact = scn.metrics.contact_distance_m
         self.log = open_log(scn.log, (n_periods + self.dec - 1) // self.dec, mission)
         self.ctl_time = np.zeros(n_periods)
+        self.vehicle_s = self.distance_s = 0.0  # wall time of the vehicle model and of the distance check
         self.max_att = np.zeros(2)
         self._counters0 = mission.avoidance.counters()
         self.min_d, self.min_pair = np.inf, (-1, -1)
@@ -56,7 +59,9 @@ class Recorder:
     ) -> None:
         """Period k: the distance check of the true state (every period) and a log row (every ``decimation``)."""
         self.ctl_time[k] = control_time_s
+        d0 = time.perf_counter()
         nn = self._distances(state.pos)
+        self.distance_s += time.perf_counter() - d0
         if k % self.dec:
             return
         slot = truth.p[self._tgt] + formation.p
@@ -77,13 +82,16 @@ class Recorder:
             limited=cmd.limited,
         )
 
-    def vehicle(self, info: StepInfo) -> None:
+    def vehicle(self, info: StepInfo, wall_s: float = 0.0) -> None:
+        self.vehicle_s += wall_s
         self.max_att = np.maximum(self.max_att, info.max_attitude_step)
 
     def result(self, wall_time_s: float, extra: dict) -> SimResult:
-        """The run's result; ``extra["avoidance"]`` holds the filter's event counts during this run."""
+        """The run's result; ``extra["avoidance"]`` holds the filter's event counts during this run,
+        ``extra["timing_s"]`` the wall time of the control law, the vehicle model and the distance check."""
         now = self.m.avoidance.counters()
         extra = extra | {"avoidance": {k: v - self._counters0.get(k, 0) for k, v in now.items()}}
+        extra["timing_s"] = {"control": float(self.ctl_time.sum()), "vehicle": self.vehicle_s, "distance": self.distance_s}
         self.log.close()
         return SimResult(
             mission=self.m,

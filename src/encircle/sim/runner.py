@@ -120,8 +120,9 @@ def simulate(
         x = LawInputs(OwnState(p_meas, v_meas), formation, target, gains, edges, hold, m.yaw)
         cmd = command_step(law, x, book.speed_cap())
         rec.period(k, t, state, cmd, truth, formation, book.phase, time.perf_counter() - c0)  # 6
+        v0 = time.perf_counter()
         state, info = m.vehicle.step(state, cmd.setpoint, T)  # 7
-        rec.vehicle(info)
+        rec.vehicle(info, time.perf_counter() - v0)
         if progress is not None:
             progress(k + 1, K)
     extra: dict[str, object] = {} if refs.perception is None else {"perception": refs.perception}

@@ -1,0 +1,58 @@
+"""``encircle bench --runner`` end to end on tiny swarms: the scenario generator validates at any size, the
+table's figures come from the runs (simulate's breakdown adds up, encircle run's child is measured), files
+are written. Speed itself is shown by the benchmark, not asserted here."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from encircle.config.scenario import load_scenario_dict
+from encircle.experiments import runner_bench as RB
+from encircle.experiments.swarm_scenario import swarm_scenario
+
+
+@pytest.mark.parametrize("n, groups", [(1, 1), (10, None), (41, 2), (2000, None)])
+def test_swarm_scenario_validates(n, groups):
+    scn = load_scenario_dict(swarm_scenario(n, groups, 5.0, two_phases=True))
+    assert len(scn.agents) == n and len(scn.groups) == (groups or max(1, n // 20)) == len(scn.targets)
+    sizes = [len(g.agents) for g in scn.groups]
+    assert max(sizes) - min(sizes) <= 1 and len(scn.phases) == 2
+
+
+def test_swarm_scenario_refuses_more_groups_than_hunters():
+    with pytest.raises(ValueError, match="groups"):
+        swarm_scenario(5, 6)
+
+
+def test_runner_bench_rows_and_files(tmp_path):
+    res = RB.run_runner_bench((10, 60), duration_s=0.5, cli=True, cli_max_n=10, work=tmp_path / "w", budget_s=0.05)
+    a, b = res["rows"]
+    for r in (a, b):
+        assert r["periods"] == 10
+        parts = r["in_run_kernels_per_sim_s"] + r["distance_per_sim_s"] + r["rest_per_sim_s"]
+        assert parts == pytest.approx(r["simulate_per_sim_s"], rel=1e-9) and r["rest_per_sim_s"] > 0
+        assert r["simulate_over_kernel"] == pytest.approx(
+            r["simulate_s"] / (r["periods"] * r[f"kernel_{r['threads']}t_ms"] / 1e3)
+        )
+    assert a["cli_outputs"] and a["cli_s"] > a["cli_simulate_s"] > 0 and a["cli_peak_rss_mb"] > 50
+    assert "timeseries.csv" in a["cli_files"] and "metrics.json" in a["cli_files"] and "cli_s" not in b
+    files = RB.write_runner_bench(res, tmp_path / "out")
+    assert all(f.exists() for f in files) and (tmp_path / "out" / "runner.png").stat().st_size > 1000
+    md = (tmp_path / "out" / "runner.md").read_text()
+    assert "| 10 (1) |" in md and "| 60 (3) |" in md
+    c = RB.time_cli_run(10, 0.2, tmp_path / "w2", outputs=False)
+    assert not c["cli_outputs"] and c["cli_files"] == ["metrics.json"]
+
+
+def test_cli_bench_runner_writes_the_table(tmp_path):
+    from encircle.cli.main import app
+
+    r = CliRunner().invoke(
+        app, ["bench", "--runner", "--n", "20", "--runner-duration", "0.2", "--no-cli", "--out", str(tmp_path)]
+    )
+    assert r.exit_code == 0, r.output
+    rows = json.loads((tmp_path / "runner.json").read_text())["rows"]
+    assert [x["N"] for x in rows] == [20] and "cli_s" not in rows[0] and "| 20 (1) |" in r.output
