@@ -38,7 +38,9 @@ def test_runner_bench_rows_and_files(tmp_path):
             r["simulate_s"] / (r["periods"] * r[f"kernel_{r['threads']}t_ms"] / 1e3)
         )
     assert a["cli_outputs"] and a["cli_s"] > a["cli_simulate_s"] > 0 and a["cli_peak_rss_mb"] > 50
-    assert "timeseries.csv" in a["cli_files"] and "metrics.json" in a["cli_files"] and "cli_s" not in b
+    assert (
+        {"timeseries.csv", "timeseries.parquet"} & set(a["cli_files"]) and "metrics.json" in a["cli_files"] and "cli_s" not in b
+    )
     files = RB.write_runner_bench(res, tmp_path / "out")
     assert all(f.exists() for f in files) and (tmp_path / "out" / "runner.png").stat().st_size > 1000
     md = (tmp_path / "out" / "runner.md").read_text()
