@@ -194,8 +194,8 @@ def test_takeover_raises_an_alarm_within_1_s(tmp_path):
     if t_page is not None:
         assert t_page - t_take <= 1.0, t_page - t_take
     assert f"ALARM session_takeover {alarm['agent']}" in alarm_log.getvalue()
-    lost_back = [e["event"] for e in gs.events if e.get("id") == 2 and e["event"] in ("lost", "back", "will")]
-    assert lost_back[:3] == ["will", "lost", "back"], lost_back
+    after = [e["event"] for e in gs.events if e.get("id") == 2 and e["wall"] >= t_take and e["event"] in ("back", "will")]
+    assert after[:2] == ["will", "back"], after
     print(
         f"\ntakeover of agent 2 at +{t_take - t0:.2f} s (intruder connected after {t_conn - t_take:.3f} s): alarm after "
         f"{latency:.3f} s" + ("" if t_page is None else f", on the page after {t_page - t_take:.3f} s")

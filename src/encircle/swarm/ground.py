@@ -11,8 +11,9 @@
   re-sending the same command id every ``retry_s`` (0.3 s) up to ``retries`` times;
 * raises *alarms* (``alarms``, event ``alarm``, a line ``ALARM ...`` on stderr, and the live page):
   ``session_takeover`` — an agent's last will arrived while the agent was talking (a message less than
-  ``takeover_alive_s`` = 0.5 s before it) and the agent is heard again within 2 s: the broker closed a
-  live connection because another client connected with the same client id (MQTT v5 *session taken
+  ``takeover_alive_s`` = 1 s before it; a dropped network connection is noticed only after 1.5
+  keep-alive periods of silence) and the agent is heard again within 2 s: the broker closed a live
+  connection because another client connected with the same client id (MQTT v5 *session taken
   over*; mosquitto 2.0.11 sends no DISCONNECT 0x8E, the closed connection's will is what shows it) or
   the connection was reset; ``reconnect_storm`` — 3 wills of one agent within 10 s; ``link_degraded`` —
   an agent reports (STATUS DEGRADED) that its own client saw a takeover or a storm;
@@ -149,7 +150,7 @@ class GroundStation:
         retries: int = 5,
         retry_s: float = 0.3,
         mission: Mission | None = None,
-        takeover_alive_s: float = 0.5,
+        takeover_alive_s: float = 1.0,
         alarm_repeat_s: float = 5.0,
         alarm_stream=None,
     ):
