@@ -188,13 +188,24 @@ def _response(cmd: np.ndarray, att: np.ndarray, col: int) -> tuple[float, float,
 
 
 def test_commanded_attitude_shows_in_the_recorded_attitude(flown):
-    z = np.load(flown["logs"] / "agent-1-vehicle.npz")
-    cmd, att = z["sent_att"], z["attitude"]
-    assert len(cmd) > 400 and len(att) > 400
-    for col, name in ((1, "roll"), (2, "pitch")):
-        c, lag, rms = _response(cmd, att, col)
-        print(f"{name}: correlation {c:.3f} at lag {lag:.2f} s, RMS {np.rad2deg(rms):.2f} deg")
-        assert c > 0.8, (name, c, lag, rms)  # the recorded attitude follows the commanded one
+    """Commanded roll/pitch vs ArduCopter's ATTITUDE, agents 0 (serial) and 1, while tracking (8 s to the
+    faults). In the approach (0–8 s) the law's commands swing ±35° within a period, faster than ArduCopter's
+    attitude loop follows (rate and acceleration limits): printed, not asserted (docs/flight.md)."""
+    t0 = json.loads((flown["out"] / "swarm" / "timeline.json").read_text())["t0"]
+    for i in (0, 1):
+        z = np.load(flown["logs"] / f"agent-{i}-vehicle.npz")
+        cmd, att = z["sent_att"], z["attitude"]
+        assert len(cmd) > 400 and len(att) > 400
+        tracking = (cmd[:, 0] - t0 >= 8.0) & (cmd[:, 0] - t0 < T_OVERRIDE)
+        approach = cmd[:, 0] - t0 < 8.0
+        for col, name in ((1, "roll"), (2, "pitch")):
+            c, lag, rms = _response(cmd[tracking], att, col)
+            ca, laga, _ = _response(cmd[approach], att, col)
+            print(
+                f"agent {i} {name}: tracking r = {c:.3f} at lag {lag:.2f} s (RMS {np.rad2deg(rms):.2f} deg); "
+                f"approach r = {ca:.3f} at {laga:.2f} s"
+            )
+            assert c > 0.8, (i, name, c, lag, rms)  # the recorded attitude follows the commanded one
 
 
 def test_killed_sitl_is_flagged_lost_and_the_rest_keep_tracking(flown):
@@ -256,3 +267,17 @@ def test_no_sitl_process_is_left(flown):
 
 def test_the_pilot_landed_the_overridden_vehicle(flown):
     assert [m for _, m in flown["pilot"].log] == [17, 9]
+
+
+def test_ground_station_shows_each_autopilot(flown):
+    """The ground station's table has, per agent, its autopilot's mode, armed state, EKF health, link quality,
+    and an alarm when an agent stops commanding its vehicle."""
+    ground = json.loads((flown["out"] / "swarm" / "ground.json").read_text())
+    rows = {a["agent"]: a["vehicle"] for a in ground["agents"]}
+    for name, v in rows.items():
+        assert v is not None and v["autopilot"] == "ardupilot" and 0.0 <= v["link_quality"] <= 1.0, (name, v)
+        assert v["mode"] in ("GUIDED", "LAND", "BRAKE", "RTL"), (name, v)
+    assert rows["h1"]["commanding"] and rows["h1"]["ekf_ok"]
+    assert not rows["h3"]["commanding"]  # the pilot has it
+    alarms = [a for a in ground["alarms"] if a["kind"] == "vehicle_not_commanded"]
+    assert {a["agent"] for a in alarms} >= {"h3", "h4"}, alarms

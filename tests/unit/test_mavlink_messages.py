@@ -190,3 +190,31 @@ def test_own_state_uses_the_mqtt_geodesy_and_compensates_latency():
     np.testing.assert_allclose(fix.pos, p + [0.2, 0, 0], atol=0.02)
     assert link.state_age(1010.2) == pytest.approx(0.2)
     assert np.allclose(link.own_state(1020.0).pos, p + [link.max_extrapolate_s, 0, 0], atol=0.02)  # capped
+
+
+def test_vehicle_status_message_round_trip_topic_and_validation():
+    """VEHICLE (an agent's flight controller, for the ground station): encoded, on its own topic, decoded and
+    accepted by the validator; flags out of range are rejected."""
+    from encircle.comms.messages import VehicleStatusMessage, decode, encode
+    from encircle.comms.topics import parse_topic, topic_for
+    from encircle.comms.validate import MessageValidator
+
+    msg = VehicleStatusMessage(3, 7, 1000.0, 1, COPTER_MODES["GUIDED"], True, True, False, 0.96, 0.04)
+    data = encode(msg)
+    assert len(data) == 36
+    back = decode(data)
+    assert back.custom_mode == 4 and back.armed and back.ekf_ok and not back.commanding
+    assert back.link_quality == pytest.approx(0.96) and back.state_age_s == pytest.approx(0.04)
+    topic = topic_for("sw", msg)
+    assert topic == "encircle/sw/vehicle/3" and parse_topic(topic).sender_id == 3
+    v = MessageValidator("sw", clock=lambda: 1000.1)
+    assert v.validate(topic, data).ok
+    assert not v.validate("encircle/sw/vehicle/2", data).ok  # sender not the topic's
+    bad = bytearray(data)
+    bad[16] = 9  # autopilot 9
+    from encircle.comms.messages import _finish
+
+    with pytest.raises(ValueError, match="vehicle status"):
+        decode(_finish(bytes(bad[:-4])))
+    never = decode(encode(VehicleStatusMessage(0, 0, 1.0, 2, 0, False, False, False, 0.0, math.inf)))
+    assert never.state_age_s >= 1e8  # "never heard" travels as a very large age

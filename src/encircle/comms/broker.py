@@ -188,7 +188,7 @@ def _normalize_agents(agents: Iterable[AgentSpec] | Mapping[int, str | Role]) ->
 
 
 def acl_text(swarm: str, agents: Iterable[AgentSpec], ground_station: bool = True) -> str:
-    """Mosquitto ACL: agents publish only their own state/status/ack (recon: + target) topics; they read
+    """Mosquitto ACL: agents publish only their own state/status/ack/vehicle (recon: + target) topics; they read
     all states, statuses and target estimates and the commands addressed to them; only the ground station
     publishes commands, and it reads everything of the swarm."""
     p = swarm_prefix(swarm)
@@ -200,6 +200,7 @@ def acl_text(swarm: str, agents: Iterable[AgentSpec], ground_station: bool = Tru
             f"topic write {p}/state/{i}",
             f"topic write {p}/status/{i}",
             f"topic write {p}/ack/{i}",
+            f"topic write {p}/vehicle/{i}",
         ]
         if a.role == Role.RECON:
             lines.append(f"topic write {p}/target/{i}")

@@ -25,6 +25,8 @@ Bodies (version 1), total sizes with header and CRC:
                     {str: float | [float, ...]}}``, at most ``MAX_PAYLOAD`` bytes; otherwise empty)
     ACK     (25 B)  command_id u32, status u8 (``AckStatus``)
     STATUS  (22 B)  link u8 (``LinkStatus``), mode u8 (``Mode``)
+    VEHICLE (36 B)  autopilot u8 (0 sim, 1 ArduPilot, 2 PX4), custom_mode u32 (the autopilot's flight mode), armed u8,
+                    ekf_ok u8, commanding u8, link_quality f32 (0–1), state_age f32 (s): an agent's flight controller
 
 The CRC catches corruption (any single-bit flip, bursts up to 32 bits); it is not authentication: who may
 publish what is enforced by the broker (credentials + ACL, optional TLS, see ``broker.py``).
@@ -56,6 +58,7 @@ class MsgType(IntEnum):
     COMMAND = 3
     ACK = 4
     STATUS = 5
+    VEHICLE = 6
 
 
 class Mode(IntEnum):
@@ -105,6 +108,7 @@ _TARGET_BODY = struct.Struct("<H6d10d")
 _COMMAND_BODY = struct.Struct("<IBBHHH")
 _ACK_BODY = struct.Struct("<IB")
 _STATUS_BODY = struct.Struct("<BB")
+_VEHICLE_BODY = struct.Struct("<BIBBBff")
 
 #: exact encoded size per type (COMMAND: size without payload)
 SIZES = {
@@ -113,6 +117,7 @@ SIZES = {
     MsgType.COMMAND: HEADER.size + _COMMAND_BODY.size + CRC.size,
     MsgType.ACK: HEADER.size + _ACK_BODY.size + CRC.size,
     MsgType.STATUS: HEADER.size + _STATUS_BODY.size + CRC.size,
+    MsgType.VEHICLE: HEADER.size + _VEHICLE_BODY.size + CRC.size,
 }
 
 
@@ -284,7 +289,31 @@ class StatusMessage:
         return self.agent_id
 
 
-Message = StateMessage | TargetEstimateMessage | CommandMessage | AckMessage | StatusMessage
+@dataclass(frozen=True, slots=True)
+class VehicleStatusMessage:
+    """An agent's flight controller as its agent sees it (1 Hz, only for agents on a flight controller):
+    ``autopilot`` 0 sim / 1 ArduPilot / 2 PX4, its flight mode number (``custom_mode``), armed, estimator
+    healthy, the agent commanding it (False after a pilot override or an autopilot failsafe), link quality
+    (fraction of the expected MAVLink messages received in the last second) and the age of its state."""
+
+    agent_id: int
+    seq: int
+    timestamp: float
+    autopilot: int
+    custom_mode: int
+    armed: bool
+    ekf_ok: bool
+    commanding: bool
+    link_quality: float
+    state_age_s: float
+    msg_type = MsgType.VEHICLE
+
+    @property
+    def sender(self) -> int:
+        return self.agent_id
+
+
+Message = StateMessage | TargetEstimateMessage | CommandMessage | AckMessage | StatusMessage | VehicleStatusMessage
 
 
 # --------------------------------------------------------------------------------------------- encoding
@@ -310,6 +339,20 @@ def _payload_to_json(spec: FormationSpec) -> bytes:
 
 def encode(msg: Message) -> bytes:
     """Encode a message. Raises ``struct.error``/``ValueError`` on values that do not fit the layout."""
+    if isinstance(msg, VehicleStatusMessage):
+        age = float(msg.state_age_s) if math.isfinite(msg.state_age_s) else 1e9  # never heard: "very old"
+        return _finish(
+            _header(MsgType.VEHICLE, msg.agent_id, msg.seq, msg.timestamp)
+            + _VEHICLE_BODY.pack(
+                int(msg.autopilot),
+                int(msg.custom_mode) & 0xFFFFFFFF,
+                int(msg.armed),
+                int(msg.ekf_ok),
+                int(msg.commanding),
+                float(msg.link_quality),
+                min(age, 1e9),
+            )
+        )
     if isinstance(msg, StateMessage):
         return _finish(
             _header(MsgType.STATE, msg.agent_id, msg.seq, msg.timestamp)
@@ -472,6 +515,12 @@ def decode(data: bytes) -> Message:
     if mtype == MsgType.ACK:
         cid, status = _ACK_BODY.unpack_from(data, off)
         return AckMessage(sender, cid, _enum(AckStatus, status, "ack status"), seq, ts)
+    if mtype == MsgType.VEHICLE:
+        ap, cmode, armed, ekf, cmdg, lq, age = _VEHICLE_BODY.unpack_from(data, off)
+        _finite([lq], "vehicle link quality")
+        if ap > 2 or armed > 1 or ekf > 1 or cmdg > 1:
+            raise DecodeError("malformed", "vehicle status flag out of range")
+        return VehicleStatusMessage(sender, seq, ts, ap, cmode, bool(armed), bool(ekf), bool(cmdg), lq, age)
     link, mode = _STATUS_BODY.unpack_from(data, off)
     return StatusMessage(sender, seq, ts, _enum(LinkStatus, link, "link status"), _enum(Mode, mode, "mode"))
 

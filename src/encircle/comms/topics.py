@@ -6,6 +6,7 @@ Topics (``<swarm>`` matches ``[A-Za-z0-9_-]{1,64}``)::
     encircle/<swarm>/state/<agent_id>        STATE from that agent (20 Hz)
     encircle/<swarm>/status/<agent_id>       STATUS from that agent
     encircle/<swarm>/ack/<agent_id>          ACK from that agent
+    encircle/<swarm>/vehicle/<agent_id>      VEHICLE: that agent's flight controller (1 Hz, agents on one)
     encircle/<swarm>/target/<source_id>      TARGET estimates from that reconnaissance agent
     encircle/<swarm>/cmd/agent/<agent_id>    COMMAND for one agent      (ground station only)
     encircle/<swarm>/cmd/group/<group_id>    COMMAND for a hunter group (ground station only)
@@ -30,6 +31,7 @@ from .messages import (
     StateMessage,
     StatusMessage,
     TargetEstimateMessage,
+    VehicleStatusMessage,
 )
 
 TOPIC_ROOT = "encircle"
@@ -40,6 +42,7 @@ _TOPIC_KIND_TYPE = {
     "ack": MsgType.ACK,
     "target": MsgType.TARGET,
     "cmd": MsgType.COMMAND,
+    "vehicle": MsgType.VEHICLE,
 }
 
 
@@ -71,6 +74,10 @@ def ack_topic(swarm: str, agent_id: int) -> str:
     return f"{swarm_prefix(swarm)}/ack/{_check_id(agent_id)}"
 
 
+def vehicle_topic(swarm: str, agent_id: int) -> str:
+    return f"{swarm_prefix(swarm)}/vehicle/{_check_id(agent_id)}"
+
+
 def target_topic(swarm: str, source_id: int) -> str:
     return f"{swarm_prefix(swarm)}/target/{_check_id(source_id)}"
 
@@ -94,6 +101,8 @@ def topic_for(swarm: str, msg: Message) -> str:
         return target_topic(swarm, msg.source_id)
     if isinstance(msg, CommandMessage):
         return command_topic(swarm, msg.address_kind, msg.address_id)
+    if isinstance(msg, VehicleStatusMessage):
+        return vehicle_topic(swarm, msg.agent_id)
     raise TypeError(f"not a message: {type(msg).__name__}")
 
 

@@ -78,9 +78,10 @@ from encircle.comms.messages import (
     StateMessage,
     StatusMessage,
     TargetEstimateMessage,
+    VehicleStatusMessage,
     encode,
 )
-from encircle.comms.topics import ack_topic, command_topic, state_topic, status_topic, target_topic
+from encircle.comms.topics import ack_topic, command_topic, state_topic, status_topic, target_topic, vehicle_topic
 from encircle.comms.transport import NeighbourTable, NeighbourView, renormalize_weights
 from encircle.comms.validate import MessageValidator
 from encircle.config.scenario import ReconFollow, Scenario
@@ -312,6 +313,7 @@ class Agent:
             },
         )
         self.seq_state, self.seq_status, self.seq_ack, self.seq_target = (SequenceCounter() for _ in range(4))
+        self.seq_vehicle = SequenceCounter()
 
     def _init_modes(self) -> None:
         """Mode, failsafe timers, command and override state at the start."""
@@ -392,7 +394,26 @@ class Agent:
             )
         )
         msg = StatusMessage(self.i, self.seq_status.next(), now, link, self.mode)
+        if self.link.flies_modes:
+            self.publish_vehicle(now)
         self.tr.publish(status_topic(self.opt.swarm, self.i), encode(msg), qos=1, retain=True, expiry_s=self.opt.status_expiry_s)
+
+    def publish_vehicle(self, now: float) -> None:
+        """VEHICLE: the flight controller's mode, armed state, estimator health, link quality, state age."""
+        st = self.link.status()
+        msg = VehicleStatusMessage(
+            self.i,
+            self.seq_vehicle.next(),
+            now,
+            {"ardupilot": 1, "px4": 2}.get(st.kind, 0),
+            int(getattr(self.link, "custom_mode", None) or 0),
+            st.armed,
+            st.ekf_ok,
+            st.commanding and self.commanding,
+            st.link_quality,
+            st.state_age_s,
+        )
+        self.tr.publish(vehicle_topic(self.opt.swarm, self.i), encode(msg), qos=0)
 
     def set_mode(self, mode: Mode, reason: str) -> None:
         if mode != self.mode or reason != self.reason:

@@ -49,6 +49,7 @@ from encircle.comms.messages import (
     StateMessage,
     StatusMessage,
     TargetEstimateMessage,
+    VehicleStatusMessage,
     encode,
 )
 from encircle.comms.topics import command_topic, parse_topic, status_topic, swarm_prefix
@@ -77,6 +78,7 @@ class AgentMonitor:
     last_status_ts: float = -math.inf
     wills: deque = field(default_factory=lambda: deque(maxlen=16))  # clock times of its last wills
     will_while_alive: float | None = None  # clock time of a will that came while it was talking
+    vehicle: dict | None = None  # its flight controller (VEHICLE messages), None for a simulated vehicle
 
     def row(self, now: float) -> dict:
         return {
@@ -89,6 +91,7 @@ class AgentMonitor:
             "states": self.states,
             "pos_ned_m": [None if not np.isfinite(x) else round(float(x), 3) for x in self.pos],
             "rejected": dict(self.rejected),
+            "vehicle": self.vehicle,
         }
 
 
@@ -314,6 +317,8 @@ class GroundStation:
                         )
                     if self.clock() - msg.timestamp < 2.0:
                         self._heard(a, t_recv)
+            elif isinstance(msg, VehicleStatusMessage):
+                self._on_vehicle(a, msg)
             elif isinstance(msg, TargetEstimateMessage):
                 self.estimates[(msg.source_id, msg.target_id)] = (t_recv, msg)
                 self._on_estimate(msg, t_recv)
@@ -334,6 +339,30 @@ class GroundStation:
                             acks=p.acks,
                         )
         return n
+
+    def _on_vehicle(self, a: AgentMonitor, msg: VehicleStatusMessage) -> None:
+        """An agent's flight controller: mode (named), armed, EKF, commanding, link quality; an alarm when the
+        agent stops commanding it (pilot override, autopilot failsafe, vehicle lost)."""
+        from encircle.flight.mavlink import COPTER_MODE_NAMES, PX4_MODE_NAMES
+
+        kind = {1: "ardupilot", 2: "px4"}.get(msg.autopilot, "sim")
+        names = COPTER_MODE_NAMES if msg.autopilot == 1 else PX4_MODE_NAMES if msg.autopilot == 2 else {}
+        was = a.vehicle
+        a.vehicle = {
+            "autopilot": kind,
+            "mode": names.get(msg.custom_mode, f"MODE{msg.custom_mode}"),
+            "armed": msg.armed,
+            "ekf_ok": msg.ekf_ok,
+            "commanding": msg.commanding,
+            "link_quality": round(float(msg.link_quality), 3),
+            "state_age_s": round(float(msg.state_age_s), 3) if msg.state_age_s < 1e8 else None,
+        }
+        if was is not None and was["commanding"] and not msg.commanding:
+            self.alarm(
+                "vehicle_not_commanded",
+                a,
+                detail=f"the agent no longer commands its flight controller (mode {a.vehicle['mode']})",
+            )
 
     def _heard(self, a: AgentMonitor, t: float) -> None:
         w = a.will_while_alive
@@ -409,7 +438,16 @@ class GroundStation:
             if x["target"] is not None
         )
         rc = " ".join(f"{r['agent']}:{r['rate_hz']:.1f}Hz/{(r['latency_p50_s'] or 0) * 1e3:.0f}ms" for r in self.recon_links(now))
-        print(f"[ground t={self.mission_time(now):7.2f} s] targets {tr} | recon {rc}", flush=True)
+        fc = " ".join(
+            f"{a.name}:{v['mode']}/{'armed' if v['armed'] else 'disarmed'}/EKF {'ok' if v['ekf_ok'] else 'BAD'}/"
+            f"{100 * v['link_quality']:.0f}%{'' if v['commanding'] else '/NOT COMMANDED'}"
+            for a in self.agents.values()
+            if (v := a.vehicle) is not None
+        )
+        print(
+            f"[ground t={self.mission_time(now):7.2f} s] targets {tr} | recon {rc}" + (f" | autopilots {fc}" if fc else ""),
+            flush=True,
+        )
 
     def tracks(self, now: float | None = None) -> list[dict]:
         """Every fused track: designation, status, age, position, velocity and its 2×2 position covariance."""
@@ -467,7 +505,8 @@ class GroundStation:
                 if not a.lost and now - a.last_msg > self.lost_after_s:
                     self._flag_lost(a, "silent")
             self._track_status(now)
-            if self.echo_events and self.recon_rx and now - self._last_print >= 5.0:
+            shows = self.recon_rx or any(a.vehicle is not None for a in self.agents.values())
+            if self.echo_events and shows and now - self._last_print >= 5.0:
                 self._last_print = now
                 self._print_status(now)
         for cid, p in self.pending.items():

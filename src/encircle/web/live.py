@@ -197,6 +197,7 @@ class LiveWeb:
                     "close": bool(nn[i] < Rc),
                     "rej": dict(a.rejected),
                     "rej_total": int(sum(a.rejected.values())),
+                    "vehicle": getattr(a, "vehicle", None),
                 }
             )
         estimates = []

@@ -239,6 +239,7 @@
       cells.speed = td("speed num");
       cells.err = td("err num");
       cells.rej = td("rej num");
+      cells.fc = td("fc");
       const act = td("act");
       if (m.source !== "replay") {
         [["land", "land"], ["return", "ret"], ["lock", "lock"]].forEach(([k, label]) => {
@@ -275,6 +276,16 @@
       setCell(row, "err", fmt(a.err, 2));
       const rej = Object.entries(a.rej || {}).map(([k, v]) => k + ": " + v).join(", ");
       setCell(row, "rej", String(a.rej_total || 0), rej || "no rejected messages");
+      const v = a.vehicle;
+      if (v) {
+        const txt = v.mode + (v.armed ? " armed" : " disarmed") + (v.ekf_ok ? "" : " EKF!") + (v.commanding ? "" : " (not ours)") +
+          " " + Math.round(100 * v.link_quality) + "%";
+        setCell(row, "fc", txt, v.autopilot + ": mode " + v.mode + ", " + (v.armed ? "armed" : "disarmed") + ", EKF " +
+          (v.ekf_ok ? "healthy" : "NOT healthy") + ", link quality " + Math.round(100 * v.link_quality) + " %, state age " +
+          fmt(v.state_age_s, 2) + " s" + (v.commanding ? "" : "; the agent no longer commands it"));
+      } else {
+        setCell(row, "fc", "–", "simulated vehicle");
+      }
     }
     // command log: the server's view (acks) + local requests not yet known to the server
     const items = [];
