@@ -218,3 +218,94 @@ def test_vehicle_status_message_round_trip_topic_and_validation():
         decode(_finish(bytes(bad[:-4])))
     never = decode(encode(VehicleStatusMessage(0, 0, 1.0, 2, 0, False, False, False, 0.0, math.inf)))
     assert never.state_age_s >= 1e8  # "never heard" travels as a very large age
+
+
+class _OffboardRulePeer:
+    """A scripted MAVLink peer on UDP enforcing PX4's documented OFFBOARD entry rule (PX4 user guide,
+    "Offboard mode": the vehicle must already receive a stream of set-points at > 2 Hz before the switch,
+    else the switch is refused). It is not PX4; it checks, message by message, what the bridge sends."""
+
+    def __init__(self):
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
+        self.port = self.conn.port.getsockname()[1]
+        self.mode = px4_custom_mode("POSCTL")
+        self.log: list[tuple[float, str, int]] = []  # (time, type, type_mask / custom_mode)
+        self.refused = 0
+        self._stop = False
+        import threading
+
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        import time as _t
+
+        last_hb = 0.0
+        while not self._stop:
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            now = _t.time()
+            if m is not None:
+                t = m.get_type()
+                if t in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
+                    self.log.append((now, t, m.type_mask))
+                elif t == "SET_MODE":
+                    self.log.append((now, t, m.custom_mode))
+                    recent = [x for x in self.log if x[1].startswith("SET_") and x[1] != "SET_MODE" and now - x[0] <= 1.0]
+                    if m.custom_mode == px4_custom_mode("OFFBOARD") and len(recent) < 2:
+                        self.refused += 1  # no set-point stream: PX4 stays where it is
+                    else:
+                        self.mode = m.custom_mode
+            if now - last_hb > 0.2:  # (nothing goes out before the bridge's first message gives its address)
+                last_hb = now
+                try:
+                    self.conn.mav.heartbeat_send(2, 12, 1 | 128, self.mode, 4)  # quadrotor, MAV_AUTOPILOT_PX4, armed
+                except OSError:
+                    pass
+
+    def close(self):
+        self._stop = True
+        self.thread.join(2)
+        self.conn.close()
+
+
+@pytest.mark.parametrize("command", ["attitude", "acceleration"])
+def test_px4_offboard_hand_over_streams_before_the_switch(command):
+    peer = _OffboardRulePeer()
+    link = PX4Link(f"udpout:127.0.0.1:{peer.port}", DEFAULT_ORIGIN, command=command)
+    try:
+        link.connect(10.0)
+        assert link.mode_name(link.custom_mode) == "POSCTL"
+        link.hand_over()
+        assert link.mode_name(link.custom_mode) == "OFFBOARD" and link.commanding and peer.refused == 0
+        sp = [x for x in peer.log if x[1] != "SET_MODE"]
+        (switch,) = [x for x in peer.log if x[1] == "SET_MODE"][:1]
+        before = [x for x in sp if x[0] < switch[0]]
+        assert before and switch[0] - before[0][0] >= 0.9  # the stream ran ~1 s (PRESTREAM_S) before the request
+        rate = (len(before) - 1) / (before[-1][0] - before[0][0])
+        assert rate > 2.0, rate
+        want = (
+            ("SET_ATTITUDE_TARGET", ATTITUDE_TYPE_MASK)
+            if command == "attitude"
+            else ("SET_POSITION_TARGET_LOCAL_NED", ACCEL_TYPE_MASK)
+        )
+        assert {(t, mask) for _, t, mask in sp} == {want}
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_px4_offboard_without_a_stream_is_refused_and_reported():
+    peer = _OffboardRulePeer()
+    link = PX4Link(f"udpout:127.0.0.1:{peer.port}", DEFAULT_ORIGIN)
+    try:
+        link.connect(10.0)
+        from encircle.flight.mavlink import FlightError
+
+        with pytest.raises(FlightError, match="did not enter OFFBOARD"):
+            link.hand_over(prestream=False)
+        assert peer.refused >= 1 and link.mode_name(link.custom_mode) == "POSCTL"
+    finally:
+        link.close()
+        peer.close()

@@ -1043,18 +1043,31 @@ class PX4Link(MavlinkLink):
             time.sleep(0.1)
         raise FlightError(f"{self.name}: did not reach {alt:.1f} m in {timeout_s:.0f} s")
 
-    def hand_over(self, first: Command | None = None) -> None:
-        """Stream the first set-point for ``PRESTREAM_S`` (PX4 refuses OFFBOARD without a stream), then OFFBOARD."""
+    def hand_over(self, first: Command | None = None, prestream: bool = True) -> None:
+        """Stream a set-point for ``PRESTREAM_S`` (PX4 refuses OFFBOARD without a stream: > 2 Hz), then ask for
+        OFFBOARD. ``first``: the law's first command; default a neutral one (level, held yaw, hover thrust /
+        zero acceleration), so the vehicle hovers until the law's set-points replace it."""
         if self._taken_over:
             return
-        if first is not None:
+        if self.custom_mode == self.mode_number("OFFBOARD"):
+            self.commanding = True
+            return
+        if prestream:
+            cmd = first if first is not None else self.neutral_command()
             self.commanding = True
             end = time.time() + self.PRESTREAM_S
             while time.time() < end:
-                self.send(first, self.clock())
+                self.send(cmd, self.clock())
                 time.sleep(0.05)
         self.set_mode("OFFBOARD")
         self.commanding = True
+
+    def neutral_command(self) -> Command:
+        """Level attitude at the current yaw with the hover thrust (zero acceleration): a hover set-point."""
+        from encircle.control.attitude import accel_to_attitude
+
+        sp = accel_to_attitude(np.zeros((1, 3)), np.array([float(self._euler[2])]), self.mass, math.radians(self.max_tilt_deg))
+        return Command(sp, np.zeros(1, np.int8))
 
 
 def make_mavlink_link(kind: str, url: str, origin: GeodeticOrigin, **kw) -> MavlinkLink:

@@ -409,7 +409,7 @@ class Agent:
             int(getattr(self.link, "custom_mode", None) or 0),
             st.armed,
             st.ekf_ok,
-            st.commanding and self.commanding,
+            self.commanding,  # the agent is in control (set-points or a mode it asked for), not a pilot / failsafe
             st.link_quality,
             st.state_age_s,
         )
