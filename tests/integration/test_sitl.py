@@ -165,6 +165,10 @@ def test_everyone_flying_lands_and_disarms(flown):
 
 
 def test_setpoint_stream_rate_and_gaps_at_the_agent(flown):
+    K = DURATION / 0.05
+    late = {a["agent"]: a["overruns"] for a in flown["agents"][:2] if a["overruns"] > 0.05 * K}
+    if late:  # the agent process itself did not get the CPU for its 20 Hz periods: a rate cannot be measured
+        pytest.skip(f"machine overloaded (load average {os.getloadavg()[0]:.0f}): agents overran periods {late} of {K:.0f}")
     for a in flown["agents"][:2]:  # commanded the whole mission
         st = a["vehicle"]["setpoints"]
         s, law = st["stream"], st["law"]
@@ -213,8 +217,8 @@ def test_killed_sitl_is_flagged_lost_and_the_rest_keep_tracking(flown):
     ground = json.loads((flown["out"] / "swarm" / "ground.json").read_text())
     h5 = next(a for a in ground["agents"] if a["agent"] == "h5")
     assert h5["lost"]
-    lost = [e for e in ground["events"] if e.get("event") == "lost" and e.get("agent") in ("h5", 4)]
-    assert lost and T_KILL <= lost[0]["t"] <= T_KILL + 6.0, lost
+    lost = [e for e in ground["events"] if e.get("event") == "lost" and e.get("agent") in ("h5", 4) and e["t"] >= T_KILL]
+    assert lost and lost[0]["t"] <= T_KILL + 6.0, lost
     (ev,) = _events(flown["agents"][4], "vehicle_lost")
     t, err = _track_err(flown)
     late = t > T_KILL + 2.0

@@ -309,3 +309,39 @@ def test_px4_offboard_without_a_stream_is_refused_and_reported():
     finally:
         link.close()
         peer.close()
+
+
+def test_ground_station_and_web_snapshot_show_the_autopilot():
+    """A VEHICLE message through a bus reaches the ground station's row, its alarm, and the web page's data."""
+    from encircle.comms.messages import VehicleStatusMessage, encode
+    from encircle.comms.topics import vehicle_topic
+    from encircle.comms.transport import InProcessBus
+    from encircle.config.scenario import load_scenario
+    from encircle.swarm.ground import GroundStation
+    from encircle.web.live import LiveWeb
+
+    clock = [1000.0]
+    bus = InProcessBus(lambda: clock[0])
+    gs = GroundStation(load_scenario("paper-encircle-5v1", {"duration_s": 2.0}), bus.endpoint("gs"), swarm="sw")
+    gs.start(clock[0])
+    ep = bus.endpoint("agent-2")
+    for k, (mode, cmdg) in enumerate(((COPTER_MODES["GUIDED"], True), (COPTER_MODES["BRAKE"], False))):
+        clock[0] += 1.0
+        ep.publish(vehicle_topic("sw", 2), encode(VehicleStatusMessage(2, k, clock[0], 1, mode, True, True, cmdg, 0.97, 0.05)))
+        gs.step()
+    row = next(r for r in gs.monitor() if r["id"] == 2)
+    assert row["vehicle"] == {
+        "autopilot": "ardupilot",
+        "mode": "BRAKE",
+        "armed": True,
+        "ekf_ok": True,
+        "commanding": False,
+        "link_quality": 0.97,
+        "state_age_s": 0.05,
+    }
+    assert next(r for r in gs.monitor() if r["id"] == 0)["vehicle"] is None  # a simulated vehicle
+    assert [a["kind"] for a in gs.alarms if a.get("id") == 2] == ["vehicle_not_commanded"]
+    from encircle.web.server import WebServer
+
+    snap = LiveWeb(gs, server=WebServer(port=0)).snapshot()  # the page's data (the server is not started)
+    assert snap["agents"][2]["vehicle"]["mode"] == "BRAKE" and snap["agents"][0]["vehicle"] is None

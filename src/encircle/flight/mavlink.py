@@ -314,6 +314,7 @@ class MavlinkLink:
         self._taken_over = False
         self._link_down = False
         self._link_was_down_at = -math.inf
+        self._link_back_at = -math.inf
         self._saved: dict[str, float] = {}
         self.hover = 0.5
         self._closed = False
@@ -460,7 +461,7 @@ class MavlinkLink:
             self._link_was_down_at = time.time()
             self._event("link_lost", silent_s=round(time.time() - self.hb_time, 2))
         elif not down and self._link_down:
-            self._link_down = False
+            self._link_down, self._link_back_at = False, time.time()
             self._request_streams()  # a new connection (or an autopilot that restarted) has the default streams
             self._event("link_back", mode=self.mode_name(self.custom_mode))
 
@@ -565,7 +566,8 @@ class MavlinkLink:
         if self.want_mode is None or self._taken_over or time.time() - self._want_since < 0.5:
             return
         failsafe_text = [s for (tt, _, s) in self.texts if time.time() - tt < 3.0 and "failsafe" in s.lower()]
-        link_down_recently = self._link_down or time.time() - self._link_was_down_at < 30.0
+        # the first heartbeat after an outage (the reader sees the new mode before it marks the link back)
+        link_down_recently = self._link_down or time.time() - self._link_back_at < 3.0
         self._taken_over = True
         self.commanding = False
         kind = "failsafe" if failsafe_text or link_down_recently else "override"
