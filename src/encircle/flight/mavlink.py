@@ -425,6 +425,7 @@ class MavlinkLink:
             self._check_link()
 
     def _reopen(self) -> None:
+        self._last_reopen = time.time()  # the reader waits 2 s before trying again (no second connection racing this one)
         try:
             if self.conn is not None:
                 self.conn.close()
