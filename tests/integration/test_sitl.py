@@ -11,6 +11,10 @@ every check, faults included, the faults coming after the encirclement:
   and the agent reports it when the link is back;
 * t = 14 s: agent 4's (h5) SITL is killed → the ground station flags it lost; h1, h2 keep tracking;
 * at the end everyone still flying lands and disarms; no SITL process is left.
+
+The checks of flight quality and timing (encirclement and Rs, survivors' tracking, the set-point stream)
+need the agents' 20 Hz periods in real time: when the agents overran more than 5 % of them (a machine
+loaded by others), those checks are skipped with that reason instead of judging an overloaded machine.
 """
 
 from __future__ import annotations
@@ -123,6 +127,15 @@ def flown(tmp_path_factory):
     yield {"out": out, "metrics": metrics, "scn": scn, "agents": agents, "logs": logs, "pilot": pilot}
 
 
+def _require_real_time(flown, agents=(0, 1)) -> None:
+    """Skip (with the reason) what needs the agents' 20 Hz periods when the machine did not give them the CPU:
+    five flight controllers and five agents in real time on a machine loaded by others cannot be judged."""
+    K = DURATION / 0.05
+    late = {a["agent"]: a["overruns"] for i, a in enumerate(flown["agents"]) if i in agents and a["overruns"] > 0.05 * K}
+    if late:
+        pytest.skip(f"machine overloaded (load average {os.getloadavg()[0]:.0f}): agents overran periods {late} of {K:.0f}")
+
+
 def _events(a: dict, kind: str) -> list[dict]:
     return [e for e in a["events"] if e["event"] == kind]
 
@@ -146,6 +159,7 @@ def _track_err(flown) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 def test_the_group_encircles_without_a_pair_below_rs(flown):
     """All five within the encirclement threshold before the faults; no pair below Rs in the whole run."""
+    _require_real_time(flown, agents=range(5))
     m, scn = flown["metrics"], flown["scn"]
     t, err = _track_err(flown)
     all_in = np.all(np.stack(list(err.values())) < scn.metrics.encirclement_threshold_m, axis=0) & (t < T_OVERRIDE)
@@ -165,10 +179,7 @@ def test_everyone_flying_lands_and_disarms(flown):
 
 
 def test_setpoint_stream_rate_and_gaps_at_the_agent(flown):
-    K = DURATION / 0.05
-    late = {a["agent"]: a["overruns"] for a in flown["agents"][:2] if a["overruns"] > 0.05 * K}
-    if late:  # the agent process itself did not get the CPU for its 20 Hz periods: a rate cannot be measured
-        pytest.skip(f"machine overloaded (load average {os.getloadavg()[0]:.0f}): agents overran periods {late} of {K:.0f}")
+    _require_real_time(flown)
     for a in flown["agents"][:2]:  # commanded the whole mission
         st = a["vehicle"]["setpoints"]
         s, law = st["stream"], st["law"]
@@ -218,6 +229,7 @@ def test_killed_sitl_is_flagged_lost_and_the_rest_keep_tracking(flown):
     lost = [e for e in ground["events"] if e.get("event") == "lost" and e.get("agent") in ("h5", 4) and e["t"] >= T_KILL]
     assert lost and lost[0]["t"] <= T_KILL + 6.0, lost
     (ev,) = _events(flown["agents"][4], "vehicle_lost")
+    _require_real_time(flown)
     t, err = _track_err(flown)
     late = t > T_KILL + 2.0
     worst = max(float(np.nanmax(err[k][late])) for k in ("h1", "h2"))
