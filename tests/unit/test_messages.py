@@ -90,7 +90,14 @@ def test_round_trip(msg):
 
 
 def test_sizes_and_layout():
-    assert SIZES == {MsgType.STATE: 69, MsgType.TARGET: 150, MsgType.COMMAND: 32, MsgType.ACK: 25, MsgType.STATUS: 22, MsgType.VEHICLE: 36}
+    assert SIZES == {
+        MsgType.STATE: 69,
+        MsgType.TARGET: 150,
+        MsgType.COMMAND: 32,
+        MsgType.ACK: 25,
+        MsgType.STATUS: 22,
+        MsgType.VEHICLE: 36,
+    }
     m = StateMessage(7, 42, NOW, 31.5, 121.25, 20.0, 1.0, -2.0, 0.5, Mode.TRACKING)
     data = encode(m)
     assert struct.unpack_from("<BBHId", data) == (1, MsgType.STATE, 7, 42, NOW)
