@@ -195,3 +195,28 @@ def test_stale_working_folders_are_removed_live_ones_kept(tmp_path):
     with output_lock(tmp_path / "c"):
         assert not live.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == [".a.keep", ".a.mine"]
+
+
+def test_outcome_is_the_code_of_the_first_unplanned_event():
+    from encircle.swarm import launcher as L
+
+    def ev(t, kind, event, planned=False, process="p"):
+        return {"t": t, "kind": kind, "event": event, "planned": planned, "process": process}
+
+    assert L.outcome([ev(1.0, "agent", "kill", True), ev(1.1, "agent", "exited", True)])["exit_code"] == L.EXIT_OK
+    cases = {
+        ("broker", "exited"): L.EXIT_BROKER,
+        ("ground", "exited"): L.EXIT_GROUND,
+        ("agent", "exited"): L.EXIT_AGENT,
+        ("sitl", "exited"): L.EXIT_OTHER,
+        ("agent", "stopped"): L.EXIT_STALLED,
+        ("ground", "hung"): L.EXIT_STALLED,
+        ("agent", "failsafe"): L.EXIT_FAILSAFE,
+    }
+    assert len(set(cases.values())) == len(cases) - 1  # one code per kind (stopped and hung share "stalled")
+    for (kind, event), code in cases.items():
+        oc = L.outcome([ev(0.5, "broker", "broker_stop", True), ev(3.0, kind, event), ev(9.0, "agent", "failsafe")])
+        assert oc["exit_code"] == code and oc["faults"] == 2 and not oc["completed_as_planned"]
+    # the first in mission time decides, whatever the order of the list; an event without a time comes last
+    oc = L.outcome([ev(None, "agent", "failsafe"), ev(7.0, "broker", "exited"), ev(2.0, "ground", "exited")])
+    assert oc["exit_code"] == L.EXIT_GROUND and oc["first_fault"]["t"] == 2.0
