@@ -138,7 +138,7 @@ def test_broker_killed_is_a_fault_in_the_timeline_and_the_outcome(tmp_path):
     # the agents lost the broker and held: they say so, and so does the timeline (failsafe until the end)
     assert all(a["final_mode"] == "HOVER" for a in m["swarm"]["agents"].values()), m["swarm"]["agents"]
     assert {e["process"] for e in tl if e["event"] == "failsafe"} == {f"agent-{i}" for i in range(5)}
-    assert (out / "timeseries.csv").exists() and (out / "swarm" / "record.encrec").exists()
+    assert list(out.glob("timeseries.*")) and (out / "swarm" / "record.encrec").exists()  # (log.format: csv or parquet)
     print(f"\nbroker SIGKILLed at {killed['t']:.2f} s, reported at {ev[0]['t']:.2f} s; exit code {oc['exit_code']}")
 
 
