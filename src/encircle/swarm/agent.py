@@ -653,6 +653,9 @@ class Agent:
                     f"agent {self.name}: reconnaissance thread failed: {self._worker.error}"
                 ) from self._worker.error
             return
+        every = self.scn.perception.yolo.every_n if self.scn.perception is not None else 1
+        if self.recon.kind == "yolo" and self.k % every:
+            return  # perception.yolo.every_n: the detector runs every n periods (the rate it achieves)
         self.recon.step()
         self._drain_own_estimates()
 
