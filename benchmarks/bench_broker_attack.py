@@ -112,6 +112,7 @@ def one_run(scn, out: Path, attack: bool) -> dict:
         "final_modes": sorted({a.get("final_mode") for a in agents.values()}),
         "seq_jump_rejections": sum((a.get("rejected") or {}).get("seq_jump", 0) for a in agents.values()),
         "attacks_cut_off": f"{sum(report.get('cut', []))}/{len(report.get('cut', []))}" if attack else None,
+        "poisoned_state_sent": report.get("poisoned", False) if attack else None,
     }
 
 
