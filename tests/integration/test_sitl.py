@@ -19,7 +19,6 @@ loaded by others), those checks are skipped with that reason instead of judging 
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -147,13 +146,15 @@ def test_every_agent_arms_and_takes_off(flown):
 
 
 def _track_err(flown) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Per agent the tracking error (m) over mission time from timeseries.csv (the autopilots' states)."""
-    rows = list(csv.DictReader(open(flown["out"] / "timeseries.csv")))
-    t = np.array(sorted({float(r["t_s"]) for r in rows}))
+    """Per agent the tracking error (m) over mission time from the run's time series (the autopilots' states)."""
+    from encircle.sim.tables import read_table
+
+    ts = read_table(flown["out"], "timeseries", ["t_s", "agent", "track_err_m"])
+    t = np.unique(ts["t_s"])
     err = {}
     for name in ("h1", "h2", "h3", "h4", "h5"):
-        mine = {float(r["t_s"]): float(r["track_err_m"] or "nan") for r in rows if r["agent"] == name}
-        err[name] = np.array([mine.get(x, np.nan) for x in t])
+        sel = ts["agent"] == name
+        err[name] = np.interp(t, ts["t_s"][sel], ts["track_err_m"][sel].astype(float), left=np.nan, right=np.nan)
     return t, err
 
 
