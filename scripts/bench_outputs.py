@@ -6,12 +6,14 @@ and after it), the outputs' size, peak RSS, and the figures and animation drawn 
     python scripts/bench_outputs.py --groups 50 --durations 10,30 --figures
     python scripts/bench_outputs.py --format csv          # the same run writing CSV
 
-Each run is a child process (``--child``) that writes the scenario as YAML and calls the CLI's
+A first short child compiles the numba kernels into their cache (not reported), so that no measured
+run pays for compilation. Each run is a child process (``--child``) that writes the scenario as YAML and calls the CLI's
 ``run_scenario`` (footprint line, resource guard, staging, progress) with the writer's methods timed:
 ``StreamLog._flush`` (building a piece, writing its row groups, feeding the reducers) and ``write_run``
 (moving the tables in, ``pair_min_distance``, ``metrics.json``, figures). The simulation time is
 ``simulate``'s wall time less the time in ``_flush``. Peak RSS is the child's ``ru_maxrss``. Figures are
-timed apart (``--figures``): ``write_scale_figures`` and ``write_scale_animation`` on the run's data.
+timed apart (``--figures``: one more run, of the shortest duration, with plots and animation on):
+``write_scale_figures`` and ``write_scale_animation`` from the aggregates the run kept.
 
 Scenario: G groups of 20 hunters (a 4 × 5 grid, 3 m apart) each around its own target on a 60 m grid,
 targets at constant velocity (≤ 0.5 m/s per axis, seeded), circle of radius 8 m, ring topology, every
@@ -111,9 +113,23 @@ def child(args) -> None:
             timers["write_run_s"] += time.perf_counter() - t0
 
     StreamLog._flush, runner.simulate, output.write_run = flush, simulate, write_run
+    if args.figures:  # the figures and the animation, drawn from the run's aggregates, timed apart
+        import encircle.viz.scale as scale
+
+        for name in ("write_scale_figures", "write_scale_animation"):
+            timers[name + "_s"] = 0.0
+
+            def timed(*a, _f=getattr(scale, name), _n=name, **k):
+                t0 = time.perf_counter()
+                try:
+                    return _f(*a, **k)
+                finally:
+                    timers[_n + "_s"] += time.perf_counter() - t0
+
+            setattr(scale, name, timed)
     out = work / "OUT"
     t0 = time.perf_counter()
-    metrics = run_scenario(str(scn_path), out, quiet=True)
+    metrics = run_scenario(str(scn_path), out, quiet=True, plots=args.figures, animation=args.figures)
     total = time.perf_counter() - t0
     row = {
         "groups": args.groups,
@@ -123,34 +139,23 @@ def child(args) -> None:
         "total_s": total,
         **timers,
         "sim_only_s": timers["simulate_s"] - timers["flush_s"],
-        "outputs_s": timers["flush_s"] + timers["write_run_s"],
+        "outputs_s": timers["flush_s"]
+        + timers["write_run_s"]
+        - timers.get("write_scale_figures_s", 0)
+        - timers.get("write_scale_animation_s", 0),
         "outputs_bytes": _du(out),
+        "figures_bytes": sum(p.stat().st_size for p in [*out.glob("*.png"), *out.glob("*.gif")]),
         "timeseries_bytes": sum(p.stat().st_size for p in out.glob("timeseries.*")),
         "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "min_distance_m": metrics["min_distance_m"],
         "encirclement_time_s": metrics["encirclement_time_s"],
     }
-    if args.figures:
-        from encircle.config.scenario import load_scenario
-        from encircle.sim.output import figure_data
-        from encircle.viz.scale import write_scale_animation, write_scale_figures
+    if args.keep_figures:
+        import shutil
 
-        scn = load_scenario(str(scn_path), {"log.store": "stream", "log.dir": str(work / "fig-log"), "duration_s": args.duration})
-        res = sim0(scn)
-        data = figure_data(res)
-        t0 = time.perf_counter()
-        write_scale_figures(res, data, work)
-        row["figures_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        write_scale_animation(res, data, work / "animation.gif")
-        row["animation_s"] = time.perf_counter() - t0
-        row["figures_bytes"] = sum(p.stat().st_size for p in work.glob("*.png")) + (work / "animation.gif").stat().st_size
-        if args.keep_figures:
-            import shutil
-
-            Path(args.keep_figures).mkdir(parents=True, exist_ok=True)
-            for p in [*work.glob("*.png"), work / "animation.gif"]:
-                shutil.copy(p, Path(args.keep_figures) / p.name)
+        Path(args.keep_figures).mkdir(parents=True, exist_ok=True)
+        for p in [*out.glob("*.png"), *out.glob("*.gif")]:
+            shutil.copy(p, Path(args.keep_figures) / p.name)
     print("BENCH " + json.dumps(row), flush=True)
 
 
@@ -172,12 +177,18 @@ def main() -> None:
     print(
         f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min), {os.cpu_count()} cores"
     )
+    warm = [sys.executable, __file__, "--child", "--groups", str(args.groups), "--per-group", str(args.per_group)]
+    with tempfile.TemporaryDirectory(prefix="bench-outputs-") as work:  # compiles (and caches) the kernels
+        subprocess.run([*warm, "--duration", "0.5", "--format", args.format, "--work", work], capture_output=True, text=True)
     rows = []
-    for i, d in enumerate(float(x) for x in args.durations.split(",")):
+    runs = [(float(x), False) for x in args.durations.split(",")]
+    if args.figures:
+        runs.append((min(d for d, _ in runs), True))
+    for d, figs in runs:
         with tempfile.TemporaryDirectory(prefix="bench-outputs-") as work:
             cmd = [sys.executable, __file__, "--child", "--groups", str(args.groups), "--per-group", str(args.per_group)]
             cmd += ["--duration", str(d), "--format", args.format, "--work", work]
-            if args.figures and i == 0:
+            if figs:
                 cmd.append("--figures")
                 if args.keep_figures:
                     cmd += ["--keep-figures", args.keep_figures]
@@ -206,10 +217,11 @@ def main() -> None:
             f"({(a['peak_rss_bytes'] - b['peak_rss_bytes']) / mb:+.0f} MB for {a['duration_s'] / b['duration_s']:.0f}× the records)"
         )
     for r in rows:
-        if "figures_s" in r:
+        if "write_scale_figures_s" in r:
             print(
-                f"figures of the {r['agents']}-agent run: 5 PNGs in {r['figures_s']:.1f} s, animation "
-                f"(≤ 160 frames) in {r['animation_s']:.1f} s, {r['figures_bytes'] / mb:.1f} MB"
+                f"figures of the {r['agents']}-agent, {r['duration_s']:.0f} s run (plots and animation on): 5 PNGs in "
+                f"{r['write_scale_figures_s']:.1f} s, the animation (≤ 160 frames) in {r['write_scale_animation_s']:.1f} s, "
+                f"{r['figures_bytes'] / mb:.1f} MB; peak RSS {r['peak_rss_bytes'] / mb:.0f} MB"
             )
     print("rows: " + json.dumps(rows))
 

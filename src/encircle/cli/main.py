@@ -85,8 +85,12 @@ def _run_scenario(
         budget = plan_run(scn, out_dir)
     except BudgetError as exc:
         _fail(f"{scenario}: {exc}")
-    if scn.log.store != budget.store:
-        scn = scn.model_copy(update={"log": scn.log.model_copy(update={"store": budget.store})})
+    log_update: dict[str, object] = {"store": budget.store}  # and the figure switches: a streamed log draws only what is asked
+    if plots is not None:
+        log_update["plots"] = plots
+    if animation is not None:
+        log_update["animation"] = animation
+    scn = scn.model_copy(update={"log": scn.log.model_copy(update=log_update)})
 
     from encircle.experiments.metrics import compute_metrics
     from encircle.perception.yolo_onnx import ModelLoadError, YoloOnnxDetector, default_model_path

@@ -98,6 +98,8 @@ def figure_data(res: SimResult):
     else from the log in pieces."""
     reduced = getattr(res.log, "reduced", None)
     if reduced is not None:
+        if "figures" not in reduced:
+            raise ValueError("the figures of a streamed run need log.plots or log.animation on while it runs")
         return reduced["figures"].result()
     return FigureReducer(res.mission, res.log.records).run(res.log)
 

@@ -116,7 +116,9 @@ class StreamLog:
         self.buf = alloc_log(self.B, N, M)
         self.labels = Labels(m)
         self.writers = {name: TableWriter(folder, name, self.fmt) for name in LOG_TABLES}
-        self.reduced: dict[str, Any] = {"metrics": MetricsReducer(m), "pairs": PairMinima(m), "figures": FigureReducer(m, K)}
+        self.reduced: dict[str, Any] = {"metrics": MetricsReducer(m), "pairs": PairMinima(m)}
+        if getattr(cfg, "plots", True) or getattr(cfg, "animation", True):
+            self.reduced["figures"] = FigureReducer(m, K)
         self.r0 = 0  # first record in the buffer
         self.n = 0  # records written so far
         self.closed = False
