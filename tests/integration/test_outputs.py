@@ -309,3 +309,23 @@ def test_reader_errors_name_the_file(tmp_path):
     assert np.isnan(d["min_pair_distance_m"][0]) and np.isinf(d["min_pair_distance_m"][1])
     with pytest.raises(ValueError, match=r"distance.csv.*cannot read"):
         read_table(tmp_path, "distance", ["t_s", "nope"])
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_replay_of_a_run_folder_gives_its_metrics_and_figures_again(tmp_path, fmt):
+    sets = ["--set", "duration_s=12", "--set", "vehicle.model=point_mass", "--no-animation", "--format", fmt]
+    r = CliRunner().invoke(app, ["run", "paper-encircle-5v1", "-o", str(tmp_path / "run"), *sets])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["replay", str(tmp_path / "run"), "-o", str(tmp_path / "again")])
+    assert r.exit_code == 0, r.output
+    a = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    b = json.loads((tmp_path / "again" / "metrics.json").read_text())
+    assert b["replayed_from"] == str(tmp_path / "run")
+    for k in ("min_distance_m", "collisions", "contacts", "control_time_ms", "max_attitude_step_deg", "min_distance_pair"):
+        assert a[k] == b[k], k  # the full-rate figures are the run's own
+    assert a["encirclement_time_s"] is not None and b["encirclement_time_s"] == pytest.approx(a["encirclement_time_s"], abs=0.051)
+    for k in ("max_tracking_error_m", "mean_tracking_error_m", "final_max_speed_mps", "max_roll_deg"):
+        assert b[k] == pytest.approx(a[k], abs=2e-3), k  # from the tables: the Parquet grid / 6 digits
+    assert (tmp_path / "again" / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
+    r = CliRunner().invoke(app, ["replay", str(tmp_path), "-o", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "not a run folder" in r.stderr

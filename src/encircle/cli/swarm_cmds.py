@@ -371,8 +371,8 @@ def _print_outcome(m: dict) -> int:
 def replay_cmd(
     record: Path = typer.Argument(
         ...,
-        help="a recording written by the ground station (*.encrec); with --web also "
-        "a finished simulation's output folder (with timeseries.csv)",
+        help="a recording written by the ground station (*.encrec), or a finished run's output folder "
+        "(timeseries.parquet or .csv): its metrics and figures again from its tables, or played with --web",
     ),
     out_dir: Path = typer.Option(None, "--out", "-o", help="output folder (default results/<record name>)"),
     agent_logs: Path | None = typer.Option(None, help="folder with agent-K.npz logs (true states, attitudes)"),
@@ -388,7 +388,7 @@ def replay_cmd(
     credentials: str | None = typer.Option(None, help="credentials.json (basic auth of the page beyond the loopback)"),
     duration: float | None = typer.Option(None, help="--web: serve this long (s); default: until Ctrl-C"),
 ):
-    """A recording -> the same metrics.json, time series and figures as a simulation; --web: play it in the page."""
+    """A recording (or a run folder) -> the same metrics.json, time series and figures as a simulation; --web: play it."""
     from encircle.swarm.replay import replay
 
     if not record.exists():
@@ -396,14 +396,46 @@ def replay_cmd(
     if web:
         _replay_web(record, port, web_host, agent_logs, credentials, duration)
         return
-    if record.is_dir():
-        _fail(f"{record} is a folder: only --web plays an output folder")
+    if record.is_dir():  # a finished run's folder: its metrics and figures again, from its tables
+        _replay_dir(record, out_dir, plots=not no_plots, animation=animation)
+        return
     from encircle.staging import release_output
 
     out_dir = out_dir or Path("results") / record.stem
     output_dir(out_dir)
     try:
         m = replay(record, out_dir, agent_logs=agent_logs, plots=not no_plots, animation=animation)
+    finally:
+        release_output(out_dir)
+    _print(m, out_dir)
+
+
+def _replay_dir(folder: Path, out_dir: Path | None, plots: bool, animation: bool) -> None:
+    from encircle.experiments.metrics import compute_metrics
+    from encircle.sim.output import write_run
+    from encircle.sim.recorded import result_from_dir
+    from encircle.sim.tables import table_path
+
+    if table_path(folder, "timeseries") is None or not (folder / "scenario.json").is_file():
+        _fail(f"{folder}: not a run folder (no timeseries.parquet / .csv and scenario.json)")
+    out_dir = out_dir or Path("results") / f"{folder.name}-replay"
+    if out_dir.resolve() == folder.resolve():
+        _fail(f"--out {out_dir}: the run folder itself; pick another")
+    from encircle.staging import release_output
+
+    output_dir(out_dir)
+    try:
+        try:
+            res = result_from_dir(folder)
+        except (ValueError, KeyError, OSError) as exc:
+            _fail(f"{folder}: {exc}")
+        m = compute_metrics(res)
+        stored = res.extra["stored_metrics"]
+        for key in ("control_time_ms", "wall_time_s", "avoidance", "deadlock", "swarm", "localization", "perception"):
+            if key in stored:  # what the tables do not hold: as the run measured it
+                m[key] = stored[key]
+        m["replayed_from"] = str(folder)
+        write_run(res, m, out_dir, plots=plots, animation=animation)
     finally:
         release_output(out_dir)
     _print(m, out_dir)

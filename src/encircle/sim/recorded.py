@@ -178,3 +178,77 @@ def build_result(record: str | Path, agent_logs: str | Path | None = None, scena
         min_pair=min_pair,
         extra=extra,
     )
+
+
+def result_from_dir(folder: str | Path) -> SimResult:
+    """A finished run's output folder (``scenario.json``, ``timeseries`` and ``targets`` in Parquet or CSV,
+    ``metrics.json``) as a ``SimResult``: the logged rows as written (the Parquet grid, or the CSV's 6
+    digits), the phase of each row from the scenario's phases; what the tables do not hold — the full-rate
+    distance check, the control-law times, the largest attitude step — comes from ``metrics.json``. With
+    ``compute_metrics`` and ``write_run`` it redraws a run's figures and re-derives its metrics from the files."""
+    import json
+
+    from encircle.sim.tables import read_table, table_path
+
+    folder = Path(folder)
+    scn = load_scenario_dict(json.loads((folder / "scenario.json").read_text()), str(folder / "scenario.json"))
+    m = build_mission(scn)
+    N, M = m.n, len(m.targets)
+    ts = read_table(folder, "timeseries")
+    lut = {a: i for i, a in enumerate(m.ids)}
+    names, inv = np.unique(ts["agent"].astype(str), return_inverse=True)
+    i = np.array([lut.get(str(x), -1) for x in names], np.intp)[inv]
+    keep = i >= 0
+    t, k = np.unique(np.round(ts["t_s"][keep], 9), return_inverse=True)
+    i, K = i[keep], len(t)
+    col = {c: v[keep] for c, v in ts.items()}
+    log = SimLog(
+        t=t,
+        pos=np.full((K, N, 3), np.nan),
+        vel=np.zeros((K, N, 3)),
+        euler=np.zeros((K, N, 3)),
+        cmd=np.zeros((K, N, 3)),
+        slot=np.full((K, N, 3), np.nan),
+        target_pos=np.zeros((K, M, 3)),
+        target_vel=np.zeros((K, M, 3)),
+        track_err=np.full((K, N), np.nan),
+        nn_dist=np.full((K, N), np.inf),
+        phase=np.array([SlotBook(m).phase_at(float(x)) for x in t], np.int32),
+        limited=np.zeros((K, N), np.int8),
+    )
+    for name, cols in (
+        ("pos", ("n_m", "e_m", "d_m")),
+        ("vel", ("vn_mps", "ve_mps", "vd_mps")),
+        ("euler", ("roll_rad", "pitch_rad", "yaw_rad")),
+        ("cmd", ("cmd_n_mps2", "cmd_e_mps2", "cmd_d_mps2")),
+    ):
+        getattr(log, name)[k, i] = np.column_stack([col[c] for c in cols])
+    log.slot[k, i, 0], log.slot[k, i, 1] = col["slot_n_m"], col["slot_e_m"]
+    log.track_err[k, i], log.nn_dist[k, i], log.limited[k, i] = col["track_err_m"], col["nn_dist_m"], col["limited_flags"]
+    del ts, col
+    if table_path(folder, "targets") is not None:
+        tg = read_table(folder, "targets")
+        tix = {x: j for j, x in enumerate(m.target_ids)}
+        j = np.array([tix.get(str(x), -1) for x in tg["target"]], np.intp)
+        kt = np.searchsorted(t, np.round(tg["t_s"], 9))
+        ok = (j >= 0) & (kt < K)
+        log.target_pos[kt[ok], j[ok], 0], log.target_pos[kt[ok], j[ok], 1] = tg["n_m"][ok], tg["e_m"][ok]
+        log.target_vel[kt[ok], j[ok], 0], log.target_vel[kt[ok], j[ok], 1] = tg["vn_mps"][ok], tg["ve_mps"][ok]
+    stored = json.loads((folder / "metrics.json").read_text()) if (folder / "metrics.json").is_file() else {}
+    pair = stored.get("min_distance_pair") or []
+    att = stored.get("max_attitude_step_deg", {})
+    ct = stored.get("control_time_ms", {})
+    return SimResult(
+        mission=m,
+        log=log,
+        control_time_s=np.array([ct.get("median", 0.0)]) * 1e-3,
+        max_attitude_step=np.deg2rad([att.get("roll", 0.0), att.get("pitch", 0.0)]),
+        min_distance_m=float(stored["min_distance_m"])
+        if stored.get("min_distance_m") is not None
+        else float(np.nanmin(log.nn_dist)),
+        collisions_rs=int(stored.get("collisions", 0)),
+        collisions_contact=int(stored.get("contacts", 0)),
+        min_pair=(lut.get(pair[0], -1), lut.get(pair[1], -1)) if len(pair) == 2 else (-1, -1),
+        wall_time_s=float(stored.get("wall_time_s", 0.0)),
+        extra={"source": "folder", "folder": str(folder), "stored_metrics": stored},
+    )
