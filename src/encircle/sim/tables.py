@@ -148,7 +148,7 @@ class TableWriter:
                 self._schema,
                 compression="zstd",
                 compression_level=ZSTD_LEVEL,
-                use_dictionary=[c.name for c in self.cols if c.kind in ("id", "time", "flags")],
+                use_dictionary=[c.name for c in self.cols if c.kind == "id"],  # times, flags: plain + zstd, as small
                 use_byte_stream_split=[c.name for c in self.cols if c.kind == "num"] or False,
                 write_statistics=True,
             )
