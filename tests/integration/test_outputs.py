@@ -44,7 +44,7 @@ def _run(tmp_path, name, **over):
 
 
 def _strip(m: dict) -> dict:
-    return {k: v for k, v in m.items() if k not in ("wall_time_s", "control_time_ms")}
+    return {k: v for k, v in m.items() if k not in ("wall_time_s", "control_time_ms", "timing_s")}  # measured times
 
 
 def _close(a, b, path=""):

@@ -431,7 +431,7 @@ def _replay_dir(folder: Path, out_dir: Path | None, plots: bool, animation: bool
             _fail(f"{folder}: {exc}")
         m = compute_metrics(res)
         stored = res.extra["stored_metrics"]
-        for key in ("control_time_ms", "wall_time_s", "avoidance", "deadlock", "swarm", "localization", "perception"):
+        for key in ("control_time_ms", "wall_time_s", "timing_s", "avoidance", "deadlock", "swarm", "localization", "perception"):
             if key in stored:  # what the tables do not hold: as the run measured it
                 m[key] = stored[key]
         m["replayed_from"] = str(folder)
