@@ -394,3 +394,31 @@ def test_killed_transport_sends_its_last_will():
         got += [topic for _, topic, _ in watcher.poll()]
         watcher.close()
     assert got == ["will/a1"]
+
+
+@broker_test
+def test_secrets_outside_the_config_folder_and_user_passwords(tmp_path):
+    """With ``secrets_dir`` the config folder holds no clear-text secret (the passwords only hashed, no
+    key); a password given by the user is the one the broker accepts."""
+    from encircle.comms.broker import private_runtime_dir
+
+    secrets_dir = private_runtime_dir()
+    try:
+        given = "a password the operator chose"
+        setup = generate_swarm_config(
+            tmp_path / "conf", SWARM, AGENTS, tls=True, secrets_dir=secrets_dir, credentials={agent_username(1): given}
+        )
+        assert setup.password(1) == given and setup.credentials_path == secrets_dir / "credentials.json"
+        assert oct(secrets_dir.stat().st_mode & 0o777) == "0o700"
+        assert {p.name for p in secrets_dir.iterdir()} == {"credentials.json", "server.key"}
+        for p in (tmp_path / "conf").rglob("*"):
+            data = p.read_bytes()
+            assert b"PRIVATE KEY" not in data, p
+            assert all(pw.encode() not in data for pw in setup.credentials.values()), p
+        with MosquittoBroker(setup) as broker:
+            c = client(broker, setup, 1, subscribe=False)
+            c.stop()
+    finally:
+        import shutil
+
+        shutil.rmtree(secrets_dir, ignore_errors=True)
