@@ -380,7 +380,12 @@ def test_live_map_land_and_lost(live):
     assert any(u.startswith(own[1]) for u in live["requests"])
     print(f"\nall agents on the map {shown:.2f} s after the start; h4 lost on the page {lost_after:.2f} s after SIGKILL")
     rc = proc.wait(90)
-    assert rc == 0, live["log"].read_text()[-3000:]
+    # the SIGKILL above is a fault the launcher did not plan: reported in the timeline, exit code 12 (agent)
+    assert rc == 12, live["log"].read_text()[-3000:]
+    swarm = json.loads((live["out"] / "metrics.json").read_text())["swarm"]
+    killed = [e for e in swarm["fault_timeline"] if e["kind"] == "agent" and e["event"] == "exited" and not e["planned"]]
+    assert len(killed) == 1 and "SIGKILL" in killed[0]["detail"], swarm["fault_timeline"]
+    assert swarm["outcome"]["exit_code"] == 12, swarm["outcome"]
 
 
 def _serve_replay(target: Path, base: Path, name: str):
