@@ -152,7 +152,7 @@ class AvoidanceConfig(Strict):
         "numpy", description="numpy (reference) or numba kernels for Eq. 5 and the control law"
     )
     safety: Literal["none", "priority", "braking-barrier"] = Field(
-        "none",
+        "braking-barrier",
         description=(
             "none: the paper's law (the sum is clipped to max_accel_mps2); priority: avoidance gets the acceleration "
             "budget first and the speed cap never cancels it; braking-barrier: priority plus a minimal-intervention "

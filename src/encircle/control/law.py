@@ -6,6 +6,12 @@
       → avoidance filter (Eq. 5 summed, Eq. 35; or any AvoidanceFilter)
       → finalize       (acceleration cap, speed cap, Eq. 36 with tilt/thrust limits)
 
+With ``avoidance.safety`` other than ``none`` the last step is instead (docs/design.md §3.2–3.3)::
+
+      → priority allocation (avoidance first, the speed-capped tracking term scaled into what remains)
+      → [braking barrier: minimal-intervention filter keeping every pair able to brake before Rs]
+      → finalize without the speed cap (Eq. 36)
+
 :func:`command_step` runs the chain. The simulator calls it for all N agents at once; an agent process
 (over MQTT) calls the very same function with M = 1 and the neighbour states it received. Only the
 way the neighbours' states arrive differs (:class:`SharedEdges` / no ``neighbours`` for the simulator's
@@ -53,6 +59,7 @@ class LawConfig:
     max_thrust: float
     hold_kp: float = -1.0  # position hold of non-tracking agents (reconnaissance hover)
     hold_kv: float = -1.5
+    safety: str = "none"  # avoidance.safety: none (the paper's finalize) | priority | braking-barrier
 
     @classmethod
     def from_scenario(cls, scn: Scenario) -> LawConfig:
@@ -68,6 +75,7 @@ class LawConfig:
             mass=v.mass_kg,
             max_tilt=float(np.deg2rad(v.max_tilt_deg)),
             max_thrust=v.thrust_to_weight * v.mass_kg * GRAVITY,
+            safety=scn.avoidance.safety,
         )
 
 
@@ -233,24 +241,51 @@ class ControlLaw:
     finalize: Callable[..., tuple[AttitudeSetpoint, np.ndarray]] = finalize
     formation_law: FormationLaw | None = None
     deadlock: DeadlockResolver | None = None  # tangential bias for stuck agents (control/deadlock.py)
+    safety: AvoidanceFilter | None = None  # the braking barrier (avoidance.safety: braking-barrier)
 
 
 def command_step(law: ControlLaw, x: LawInputs, v_cap: float | None, neighbours: Neighbours | None = None) -> Command:
-    """One control period for M agents: nominal → (formation law) → avoidance → caps and Eq. 36.
+    """One control period for M agents: nominal → (formation law) → avoidance → caps and Eq. 36; with
+    ``cfg.safety`` other than ``none``: → priority allocation → (safety filter) → Eq. 36.
 
-    ``neighbours`` is what each agent's avoidance sees; ``None`` means the M agents see each other
-    (the simulator's perfect transport, :meth:`AvoidanceFilter.swarm`).
+    ``neighbours`` is what each agent's avoidance (and safety filter) sees; ``None`` means the M agents
+    see each other (the simulator's perfect transport, :meth:`AvoidanceFilter.swarm`).
     """
     u = law.nominal(law.cfg, own=x.own, formation=x.formation, target=x.target, gains=x.gains, edges=x.edges, hold=x.hold)
     if law.formation_law is not None:
         u = law.formation_law(u, x)
     if law.deadlock is not None:  # part of the nominal command: avoidance and the caps act on it
         u = u + law.deadlock.bias(x.own.pos, x.target.p + x.formation.p - x.own.pos, x.hold.tracking, neighbours)
+    u_track = u
     law.avoidance.set_speed_cap(v_cap)
     if neighbours is None:
         u = law.avoidance.swarm(u, x.own.pos, x.own.vel)
     else:
         nb = neighbours
         u = law.avoidance.edges(u, x.own.pos, x.own.vel, nb.recv, nb.pos, nb.vel, own_ids=nb.own_ids, nb_ids=nb.ids)
-    sp, capped = law.finalize(law.cfg, u, x.own.vel, x.yaw, v_cap)
+    if law.cfg.safety == "none":
+        sp, capped = law.finalize(law.cfg, u, x.own.vel, x.yaw, v_cap)
+    else:
+        sp, capped = _finalize_priority(law, u_track, u, x, v_cap, neighbours)
     return Command(sp, (sp.limited + LIMIT_ACCEL_OR_SPEED * capped).astype(np.int8))
+
+
+def _finalize_priority(
+    law: ControlLaw, u_track: np.ndarray, u: np.ndarray, x: LawInputs, v_cap: float | None, neighbours: Neighbours | None
+) -> tuple[AttitudeSetpoint, np.ndarray]:
+    """Priority allocation of ``u = u_track + avoidance`` (:mod:`encircle.control.safety.allocation`), the
+    safety filter where there is one (on the same neighbour states as the avoidance), then Eq. 36 with
+    the acceleration cap only (the speed cap is in the allocation)."""
+    from encircle.control.safety.allocation import priority_accel
+
+    cfg = law.cfg
+    U, capped = priority_accel(u_track, u - u_track, x.own.vel, cfg.a_max, cfg.period, v_cap)
+    if law.safety is not None:
+        law.safety.set_speed_cap(v_cap)
+        if neighbours is None:
+            U = law.safety.swarm(U, x.own.pos, x.own.vel)
+        else:
+            nb = neighbours
+            U = law.safety.edges(U, x.own.pos, x.own.vel, nb.recv, nb.pos, nb.vel, own_ids=nb.own_ids, nb_ids=nb.ids)
+    sp, capped2 = law.finalize(cfg, U, x.own.vel, x.yaw, None)
+    return sp, capped | capped2

@@ -93,7 +93,12 @@ def compute_metrics(res: SimResult) -> dict:
         "duration_s": scn.duration_s,
         "n_agents": m.n,
         "vehicle_model": scn.vehicle.model,
-        "avoidance": {"method": scn.avoidance.method, "form": scn.avoidance.form, **res.extra.get("avoidance", {})},
+        "avoidance": {
+            "method": scn.avoidance.method,
+            "form": scn.avoidance.form,
+            "safety": scn.avoidance.safety,
+            **res.extra.get("avoidance", {}),
+        },
         "deadlock": {"enabled": scn.avoidance.deadlock.enabled, **res.extra.get("deadlock", {})},
         "encirclement_threshold_m": scn.metrics.encirclement_threshold_m,
         "min_distance_m": _fin(res.min_distance_m),

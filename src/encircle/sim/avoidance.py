@@ -69,3 +69,35 @@ class RangeByPhase(AvoidanceFilter):
             for k, v in f.counters().items():
                 out[k] = out.get(k, 0) + v
         return out
+
+
+#: the share of the braking acceleration the barrier assumes each agent keeps for braking (docs/design.md §7)
+BARRIER_BRAKE_SHARE = 0.5
+
+
+def barrier_noise_margin(scn) -> float:
+    """The barrier keeps the *measured* distance above ``Rs`` plus three standard deviations of a pair
+    distance's measurement error, ``3 √2 σ`` (σ the larger position σ): the true distance then stays above
+    Rs although every agent knows the positions only to the sensor noise (docs/design.md §7)."""
+    return 3.0 * 2.0**0.5 * max(scn.noise.position_sigma_m)
+
+
+def make_safety_filter(scn) -> AvoidanceFilter | None:
+    """The braking barrier of ``avoidance.safety: braking-barrier`` (None otherwise), with the scenario's
+    safety distance, braking acceleration and response lag (:meth:`Scenario.braking_and_lag`)."""
+    if scn.avoidance.safety != "braking-barrier":
+        return None
+    from encircle.control.safety.barrier import BarrierParams, BrakingBarrier
+
+    brake, lag = scn.braking_and_lag()
+    prm = BarrierParams(
+        Rs=scn.avoidance.Rs_m + barrier_noise_margin(scn),
+        a_brake=BARRIER_BRAKE_SHARE * brake,
+        lag=lag,
+        period=scn.control.period_s,
+        a_max=scn.vehicle.max_accel_mps2,
+    )
+    pairs = None
+    if scn.avoidance.backend == "numba":
+        from encircle.kernels import fast_pairs_within as pairs
+    return BrakingBarrier(prm, pairs)

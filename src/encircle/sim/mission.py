@@ -95,6 +95,7 @@ class Mission:
     kv: np.ndarray  # (N,)
     avoidance: AvoidanceFilter
     vehicle: VehicleModel
+    safety: AvoidanceFilter | None = None  # the braking barrier (avoidance.safety: braking-barrier)
 
     @property
     def n(self) -> int:
@@ -125,6 +126,12 @@ def make_avoidance(scn: Scenario) -> AvoidanceFilter:
     from encircle.sim.avoidance import make_filter
 
     return make_filter(scn)
+
+
+def make_safety(scn: Scenario) -> AvoidanceFilter | None:
+    from encircle.sim.avoidance import make_safety_filter
+
+    return make_safety_filter(scn)
 
 
 def build_mission(scn: Scenario) -> Mission:
@@ -179,4 +186,5 @@ def build_mission(scn: Scenario) -> Mission:
         kv=kv,
         avoidance=make_avoidance(scn),
         vehicle=make_vehicle(scn),
+        safety=make_safety(scn),
     )

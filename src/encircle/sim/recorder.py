@@ -29,7 +29,7 @@ class Recorder:
         self.ctl_time = np.zeros(n_periods)
         self.vehicle_s = self.distance_s = 0.0  # wall time of the vehicle model and of the distance check
         self.max_att = np.zeros(2)
-        self._counters0 = mission.avoidance.counters()
+        self._counters0 = self._counters()
         self.min_d, self.min_pair = np.inf, (-1, -1)
         self.n_rs = self.n_contact = 0
         self._tgt = np.where(mission.target_of >= 0, mission.target_of, 0)
@@ -86,10 +86,16 @@ class Recorder:
         self.vehicle_s += wall_s
         self.max_att = np.maximum(self.max_att, info.max_attitude_step)
 
+    def _counters(self) -> dict[str, int]:
+        """The event counts of the avoidance filter and of the safety layer (if any)."""
+        safety = self.m.safety.counters() if self.m.safety is not None else {}
+        return self.m.avoidance.counters() | safety
+
     def result(self, wall_time_s: float, extra: dict) -> SimResult:
-        """The run's result; ``extra["avoidance"]`` holds the filter's event counts during this run,
-        ``extra["timing_s"]`` the wall time of the control law, the vehicle model and the distance check."""
-        now = self.m.avoidance.counters()
+        """The run's result; ``extra["avoidance"]`` holds the filter's (and the safety layer's) event counts
+        during this run, ``extra["timing_s"]`` the wall time of the control law, the vehicle model and the
+        distance check."""
+        now = self._counters()
         extra = extra | {"avoidance": {k: v - self._counters0.get(k, 0) for k, v in now.items()}}
         extra["timing_s"] = {"control": float(self.ctl_time.sum()), "vehicle": self.vehicle_s, "distance": self.distance_s}
         self.log.close()

@@ -1,0 +1,197 @@
+"""The braking-barrier safety layer (``avoidance.safety: braking-barrier``; docs/design.md §3.2, §6).
+
+A minimal-intervention filter ``u_safe = f(u_nominal, state)`` (Robotarium-style factory:
+:func:`make_braking_barrier`) that runs after any method's avoidance and keeps every pair able to brake
+before ``Rs``, given the braking acceleration ``a_b`` each agent can spare and the response lag
+``t_lag`` (control period + attitude loop, :mod:`~encircle.control.safety.feasibility`).
+
+Barrier (the double-integrator certificate of Wang, Ames & Egerstedt 2017, Eq. 12, as in
+:mod:`encircle.control.baselines.cbf`, evaluated at the state ``t_lag`` ahead): for agent i and a
+neighbour j, ``Δp = p_i − p_j``, ``d = |Δp|``, ``n = Δp / d``, ``Δv = v_i − v_j``, ``ḋ = n·Δv``,
+
+    g = d + ḋ t_lag − Rs          (the gap when the command takes effect; ≥ min_gap)
+    h = √(4 a_b g) + ḋ            (h ≥ 0: the pair can still stop before Rs braking at a_b each)
+
+and ``ḣ ≥ −γ h`` gives, with ``d̈ = n·(u_i − u_j) + (|Δv|² − ḋ²)/d``, one linear constraint in the
+inputs. It is split between the two agents (each takes half, as in the decentralized certificates of
+Wang et al. §V), so every agent solves its own problem from the states it has::
+
+    min_u |u − û_i|²   s.t.   n_ij · u ≥ b_ij = ½ [ (−γ h − 2 a_b ḋ / r) / (1 + 2 a_b t_lag / r) − (|Δv|² − ḋ²)/d ]
+
+with ``r = √(4 a_b g)``, for every neighbour j within the *barrier range* of the pair (below), with an
+L1-penalized slack per row (weight ``slack_weight``: exact when the problem is feasible; counted as
+``safety_infeasible`` when a slack is used). An agent whose ``û_i`` meets all its rows keeps it
+exactly; the others are solved together in one sparse block-diagonal OSQP problem (separable, so it is
+the same as solving each agent alone). ``swarm`` (the simulator) and ``edges`` (one agent over MQTT,
+with the neighbour states it received) build the same rows and give the same commands.
+
+Barrier range: a pair whose speeds are ``|v_i|, |v_j|`` can close at most at ``w = |v_i| + |v_j| + 2
+a_max T`` during the next period; it needs a row iff ``d ≤ Rs + w (t_lag + T) + w² / (4 a_b)`` (F1 with
+one more period). Only such pairs are built: the cost follows the number of close pairs, not N².
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from encircle.control.filters import AvoidanceFilter
+
+
+@dataclass(frozen=True)
+class BarrierParams:
+    """Constants of the barrier (SI). ``a_brake``: braking each agent reserves (m/s²); ``lag``: response
+    lag (s); ``period``: control period (s); ``a_max``: the acceleration cap (for the range)."""
+
+    Rs: float
+    a_brake: float
+    lag: float
+    period: float
+    a_max: float
+    gamma: float = 3.0  # 1/s, ḣ ≥ −γ h
+    slack_weight: float = 1e3
+    min_gap: float = 1e-3  # m, lower bound on g
+    tol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        if not (self.Rs > 0 and self.a_brake > 0 and self.lag >= 0 and self.period > 0 and self.a_max > 0 and self.gamma > 0):
+            raise ValueError(f"invalid barrier parameters {self}")
+
+
+def barrier_range(w, prm: BarrierParams):
+    """The distance within which a pair closing at up to ``w`` (m/s) needs a row (module docstring)."""
+    return prm.Rs + w * (prm.lag + prm.period) + w * w / (4.0 * prm.a_brake)
+
+
+def barrier_rows(dp: np.ndarray, dv: np.ndarray, prm: BarrierParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows ``n · u_i ≥ b`` for edges with ``Δp = p_i − p_j``, ``Δv = v_i − v_j`` ``(E, 3)``: ``(n, b, h)``."""
+    d = np.sqrt(np.einsum("ij,ij->i", dp, dp))
+    d_safe = np.maximum(d, 1e-9)
+    n = dp / d_safe[:, None]
+    zero = d == 0.0
+    if zero.any():  # coincident: push along the relative velocity, else along x (deterministic)
+        sv = np.sqrt(np.einsum("ij,ij->i", dv[zero], dv[zero]))
+        nz = np.where(sv[:, None] > 0, dv[zero] / np.maximum(sv, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
+        n[zero] = nz
+    ddot = np.einsum("ij,ij->i", n, dv)
+    g = np.maximum(d + ddot * prm.lag - prm.Rs, prm.min_gap)
+    r = np.sqrt(4.0 * prm.a_brake * g)
+    h = r + ddot
+    curv = (np.einsum("ij,ij->i", dv, dv) - ddot * ddot) / d_safe
+    lb = (-prm.gamma * h - 2.0 * prm.a_brake * ddot / r) / (1.0 + 2.0 * prm.a_brake * prm.lag / r) - curv
+    return n, 0.5 * lb, h
+
+
+class BrakingBarrier(AvoidanceFilter):
+    """The safety layer as an :class:`~encircle.control.filters.AvoidanceFilter` (``swarm``/``edges``).
+
+    ``pairs_within(pos, radius) -> (P, 2)`` finds the candidate pairs of ``swarm`` (a k-d tree by
+    default; the simulator's numba path passes its compiled search). Counters (``metrics.json`` under
+    ``avoidance``): ``safety_interventions`` (agent-periods whose command it changed), ``safety_infeasible``
+    (agent-periods in which no command met every row: a slack was used), ``safety_rows`` (rows built)."""
+
+    name = "braking-barrier"
+
+    def __init__(self, prm: BarrierParams, pairs_within: Callable[[np.ndarray, float], np.ndarray] | None = None):
+        self.prm = prm
+        self._pairs_within = pairs_within
+        self.sensing_range = float(barrier_range(0.0, prm))  # grows with the speeds; see barrier_range
+        self.interventions = 0
+        self.infeasible = 0
+        self.rows = 0
+        self.last_min_h = np.inf
+
+    def counters(self) -> dict[str, int]:
+        return {"safety_interventions": self.interventions, "safety_infeasible": self.infeasible, "safety_rows": self.rows}
+
+    # ------------------------------------------------------------------------------------------ entry points
+    def swarm(self, u_nom, pos, vel):
+        pos, vel = np.asarray(pos, float), np.asarray(vel, float)
+        N = len(pos)
+        if N < 2:
+            return np.array(u_nom, dtype=float, copy=True)
+        speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
+        radius = float(barrier_range(2.0 * speed.max() + 2.0 * self.prm.a_max * self.prm.period, self.prm))
+        if self._pairs_within is not None:
+            pairs = np.asarray(self._pairs_within(pos, radius), dtype=np.intp).reshape(-1, 2)
+        else:
+            pairs = cKDTree(pos).query_pairs(radius, output_type="ndarray")
+        i, j = pairs[:, 0], pairs[:, 1]
+        recv = np.concatenate([i, j])
+        src = np.concatenate([j, i])
+        return self._filter(u_nom, pos, vel, speed, recv, pos[src], vel[src])
+
+    def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel, own_ids=None, nb_ids=None):
+        own_pos, own_vel = np.asarray(own_pos, float), np.asarray(own_vel, float)
+        speed = np.sqrt(np.einsum("ij,ij->i", own_vel, own_vel))
+        return self._filter(u_nom, own_pos, own_vel, speed, np.asarray(recv, np.intp), np.asarray(nb_pos, float), np.asarray(nb_vel, float))
+
+    # --------------------------------------------------------------------------------------------- the filter
+    def _filter(self, u_nom, own_pos, own_vel, own_speed, recv, nb_pos, nb_vel):
+        prm = self.prm
+        u = np.array(u_nom, dtype=float, copy=True)
+        if len(recv) == 0:
+            return u
+        dp = own_pos[recv] - nb_pos
+        dist = np.sqrt(np.einsum("ij,ij->i", dp, dp))
+        nb_speed = np.sqrt(np.einsum("ij,ij->i", nb_vel, nb_vel))
+        w = own_speed[recv] + nb_speed + 2.0 * prm.a_max * prm.period
+        keep = dist <= barrier_range(w, prm)
+        if not keep.any():
+            return u
+        recv, dp = recv[keep], dp[keep]
+        n, b, h = barrier_rows(dp, own_vel[recv] - nb_vel[keep], prm)
+        self.rows += len(recv)
+        self.last_min_h = float(h.min())
+        slack = np.einsum("ij,ij->i", n, u[recv]) - b
+        bad = slack < -prm.tol * (1.0 + np.abs(b))
+        if not bad.any():
+            return u
+        active = np.unique(recv[bad])
+        sel = np.isin(recv, active)
+        u_act, used_slack = _solve_blocks(u[active], np.searchsorted(active, recv[sel]), n[sel], b[sel], prm)
+        u[active] = u_act
+        self.interventions += len(active)
+        self.infeasible += int(used_slack.sum())
+        return u
+
+
+def _solve_blocks(u_hat: np.ndarray, row_agent: np.ndarray, n: np.ndarray, b: np.ndarray, prm: BarrierParams):
+    """``min Σ_a |u_a − û_a|² + 2 w Σ_k s_k`` s.t. ``n_k · u_{a(k)} + s_k ≥ b_k``, ``s_k ≥ 0``: one block per
+    agent, stacked into one sparse OSQP problem. Returns ``(u (A, 3), slack used per agent (A,) bool)``."""
+    import osqp
+
+    A_n, K = len(u_hat), len(b)
+    nv = 3 * A_n + K
+    P = sp.diags(np.concatenate([np.ones(3 * A_n), np.zeros(K)]), format="csc")
+    q = np.concatenate([-u_hat.ravel(), np.full(K, prm.slack_weight)])
+    rows = np.concatenate([np.repeat(np.arange(K), 3), np.arange(K), K + np.arange(K)])
+    cols = np.concatenate([(3 * row_agent[:, None] + np.arange(3)).ravel(), 3 * A_n + np.arange(K), 3 * A_n + np.arange(K)])
+    vals = np.concatenate([n.ravel(), np.ones(K), np.ones(K)])
+    A = sp.csc_matrix((vals, (rows, cols)), shape=(2 * K, nv))
+    lo = np.concatenate([b, np.zeros(K)])
+    hi = np.full(2 * K, np.inf)
+    new_api = int(str(osqp.__version__).split(".")[0]) >= 1
+    polish = {"polishing": True} if new_api else {"polish": True}
+    prob = osqp.OSQP()
+    prob.setup(P, q, A, lo, hi, verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, **polish)
+    res = prob.solve(raise_error=False) if new_api else prob.solve()
+    x = np.asarray(res.x, dtype=float)
+    if x.shape != (nv,) or not np.all(np.isfinite(x)):
+        return u_hat.copy(), np.ones(A_n, dtype=bool)  # the solver failed: keep the command, count it
+    s = x[3 * A_n :]
+    used = np.zeros(A_n, dtype=bool)
+    np.logical_or.at(used, row_agent, s > 1e-6)
+    return x[: 3 * A_n].reshape(A_n, 3), used
+
+
+def make_braking_barrier(
+    Rs: float, a_brake: float, lag: float, period: float, a_max: float, **kw
+) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """Robotarium-style factory: ``f(u_nominal, pos, vel) -> u_safe`` for a swarm whose states everyone shares."""
+    bb = BrakingBarrier(BarrierParams(Rs=Rs, a_brake=a_brake, lag=lag, period=period, a_max=a_max, **kw))
+    return bb.swarm
