@@ -279,7 +279,7 @@ def _finalize_priority(
     from encircle.control.safety.allocation import priority_accel
 
     cfg = law.cfg
-    U, capped = priority_accel(u_track, u - u_track, x.own.vel, cfg.a_max, cfg.period, v_cap)
+    U, capped = priority_accel(u_track, u - u_track, x.own.vel, cfg.a_max, cfg.period, v_cap, cap_the_sum=law.safety is not None)
     if law.safety is not None:
         law.safety.set_speed_cap(v_cap)
         if neighbours is None:

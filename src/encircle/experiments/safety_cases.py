@@ -25,8 +25,14 @@ def _base(name: str, duration_s: float, cap: float, safety: str, backend: str) -
     }
 
 
-def antipodal(n: int = 24, radius_m: float = 12.0, cap: float = 1.2, safety: str = "braking-barrier", duration_s: float = 40.0,
-              backend: str = "numpy") -> dict:
+def antipodal(
+    n: int = 24,
+    radius_m: float = 12.0,
+    cap: float = 1.2,
+    safety: str = "braking-barrier",
+    duration_s: float = 40.0,
+    backend: str = "numpy",
+) -> dict:
     """N hunters on a circle of ``radius_m``, hunter k starting opposite its slot k (issue 12's first example)."""
     d = _base(f"antipodal-{n}", duration_s, cap, safety, backend)
     agents = []
@@ -38,14 +44,27 @@ def antipodal(n: int = 24, radius_m: float = 12.0, cap: float = 1.2, safety: str
         "agents": agents,
         "groups": [{"id": "G1", "target": "T1", "agents": [a["id"] for a in agents], "topology": "ring", "pinning": "all"}],
         "phases": [
-            {"t_start_s": 0.0, "speed_cap_mps": cap, "assignment": "given", "formations": {"G1": {"type": "circle", "radius_m": radius_m}}}
+            {
+                "t_start_s": 0.0,
+                "speed_cap_mps": cap,
+                "assignment": "given",
+                "formations": {"G1": {"type": "circle", "radius_m": radius_m}},
+            }
         ],
     }
     return d
 
 
-def grid_groups(n_groups: int = 50, per_group: int = 20, spacing_m: float = 2.6, radius_m: float = 12.0, cap: float = 3.0,
-                safety: str = "braking-barrier", duration_s: float = 30.0, backend: str = "numba") -> dict:
+def grid_groups(
+    n_groups: int = 50,
+    per_group: int = 20,
+    spacing_m: float = 2.6,
+    radius_m: float = 12.0,
+    cap: float = 3.0,
+    safety: str = "braking-barrier",
+    duration_s: float = 30.0,
+    backend: str = "numba",
+) -> dict:
     """``n_groups × per_group`` hunters on a square grid ``spacing_m`` apart (row-major, a group is
     ``per_group`` consecutive hunters), each group encircling its own static target on a circle of
     ``radius_m`` with optimal assignment; the targets lie on a grid ``2 radius_m + 2`` m apart centred

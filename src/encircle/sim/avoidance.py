@@ -78,8 +78,9 @@ BARRIER_BRAKE_SHARE = 0.5
 def barrier_noise_margin(scn) -> float:
     """The barrier keeps the *measured* distance above ``Rs`` plus three standard deviations of a pair
     distance's measurement error, ``3 √2 σ`` (σ the larger position σ): the true distance then stays above
-    Rs although every agent knows the positions only to the sensor noise (docs/design.md §7)."""
-    return 3.0 * 2.0**0.5 * max(scn.noise.position_sigma_m)
+    Rs although every agent knows the positions only to the sensor noise (docs/design.md §7). At least 2 cm
+    (the discrete-time margin without noise)."""
+    return max(0.02, 3.0 * 2.0**0.5 * max(scn.noise.position_sigma_m))
 
 
 def make_safety_filter(scn) -> AvoidanceFilter | None:
@@ -97,7 +98,8 @@ def make_safety_filter(scn) -> AvoidanceFilter | None:
         period=scn.control.period_s,
         a_max=scn.vehicle.max_accel_mps2,
     )
-    pairs = None
     if scn.avoidance.backend == "numba":
-        from encircle.kernels import fast_pairs_within as pairs
-    return BrakingBarrier(prm, pairs)
+        from encircle.kernels import fast_pairs_within
+
+        return BrakingBarrier(prm, fast_pairs_within)
+    return BrakingBarrier(prm)

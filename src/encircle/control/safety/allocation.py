@@ -34,12 +34,26 @@ def budget_scale(a: np.ndarray, t: np.ndarray, a_max: float) -> np.ndarray:
 
 
 def priority_accel(
-    u_track: np.ndarray, u_avoid: np.ndarray, vel: np.ndarray, a_max: float, period: float, v_cap: float | None
+    u_track: np.ndarray,
+    u_avoid: np.ndarray,
+    vel: np.ndarray,
+    a_max: float,
+    period: float,
+    v_cap: float | None,
+    cap_the_sum: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Steps 1–3 of the module docstring: ``(U (N, 3), mask of agents whose command was limited)``."""
+    """Steps 1–3 of the module docstring: ``(U (N, 3), mask of agents whose command was limited)``.
+
+    ``cap_the_sum``: apply the speed cap to the allocated sum instead of the tracking part alone — the
+    order used under the braking barrier, which comes after this step, so that the barrier's push is
+    the one the cap never touches (docs/design.md §3.3 gives the measurements behind both orders)."""
     a, a_lim = clip_norm(u_avoid, a_max)
     t, t_lim = clip_norm(u_track, a_max)
-    t, v_lim = speed_capped_accel(t, vel, period, v_cap)
+    if not cap_the_sum:
+        t, v_lim = speed_capped_accel(t, vel, period, v_cap)
     s = budget_scale(a, t, a_max)
     s[~np.any(a != 0.0, axis=1)] = 1.0  # nobody pushes: the paper's finalize exactly
-    return a + s[:, None] * t, a_lim | t_lim | v_lim | (s < 1.0)
+    U = a + s[:, None] * t
+    if cap_the_sum:
+        U, v_lim = speed_capped_accel(U, vel, period, v_cap)
+    return U, a_lim | t_lim | v_lim | (s < 1.0)

@@ -9,16 +9,18 @@ Barrier (the double-integrator certificate of Wang, Ames & Egerstedt 2017, Eq. 1
 :mod:`encircle.control.baselines.cbf`, evaluated at the state ``t_lag`` ahead): for agent i and a
 neighbour j, ``Δp = p_i − p_j``, ``d = |Δp|``, ``n = Δp / d``, ``Δv = v_i − v_j``, ``ḋ = n·Δv``,
 
-    g = d + ḋ t_lag − Rs          (the gap when the command takes effect; ≥ min_gap)
-    h = √(4 a_b g) + ḋ            (h ≥ 0: the pair can still stop before Rs braking at a_b each)
+    g = d + ḋ t_lag − Rs          (the gap when the command takes effect)
+    h = φ(g) + ḋ                  (h ≥ 0: the pair can still stop before Rs braking at a_b each)
 
-and ``ḣ ≥ −γ h`` gives, with ``d̈ = n·(u_i − u_j) + (|Δv|² − ḋ²)/d``, one linear constraint in the
-inputs. It is split between the two agents (each takes half, as in the decentralized certificates of
-Wang et al. §V), so every agent solves its own problem from the states it has::
+with ``φ(g) = √(4 a_b g)`` for ``g ≥ g0`` (``min_gap``) and the line ``g √(4 a_b / g0)`` below it, so
+that ``h < 0`` inside Rs and a pair that got there is pushed out. ``ḣ ≥ −γ h`` gives, with
+``d̈ = n·(u_i − u_j) + (|Δv|² − ḋ²)/d``, one linear constraint in the inputs. It is split between the
+two agents (each takes half, as in the decentralized certificates of Wang et al. §V), so every agent
+solves its own problem from the states it has::
 
-    min_u |u − û_i|²   s.t.   n_ij · u ≥ b_ij = ½ [ (−γ h − 2 a_b ḋ / r) / (1 + 2 a_b t_lag / r) − (|Δv|² − ḋ²)/d ]
+    min_u |u − û_i|²   s.t.   n_ij · u ≥ b_ij = ½ [ (−γ h − φ'(g) ḋ) / (1 + t_lag φ'(g)) − (|Δv|² − ḋ²)/d ]
 
-with ``r = √(4 a_b g)``, for every neighbour j within the *barrier range* of the pair (below), with an
+for every neighbour j within the *barrier range* of the pair (below), with an
 L1-penalized slack per row (weight ``slack_weight``: exact when the problem is feasible; counted as
 ``safety_infeasible`` when a slack is used). An agent whose ``û_i`` meets all its rows keeps it
 exactly; the others are solved together in one sparse block-diagonal OSQP problem (separable, so it is
@@ -54,7 +56,7 @@ class BarrierParams:
     a_max: float
     gamma: float = 3.0  # 1/s, ḣ ≥ −γ h
     slack_weight: float = 1e3
-    min_gap: float = 1e-3  # m, lower bound on g
+    min_gap: float = 0.02  # m, g0: below it φ is linear (see the module docstring)
     tol: float = 1e-9
 
     def __post_init__(self) -> None:
@@ -78,11 +80,15 @@ def barrier_rows(dp: np.ndarray, dv: np.ndarray, prm: BarrierParams) -> tuple[np
         nz = np.where(sv[:, None] > 0, dv[zero] / np.maximum(sv, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
         n[zero] = nz
     ddot = np.einsum("ij,ij->i", n, dv)
-    g = np.maximum(d + ddot * prm.lag - prm.Rs, prm.min_gap)
-    r = np.sqrt(4.0 * prm.a_brake * g)
-    h = r + ddot
+    g = d + ddot * prm.lag - prm.Rs
+    a, g0 = prm.a_brake, prm.min_gap
+    root = np.sqrt(4.0 * a * np.maximum(g, g0))
+    steep = g < g0  # below g0 (and inside Rs) φ continues as the line through 0: h < 0 there, the pair is pushed apart
+    phi = np.where(steep, g * np.sqrt(4.0 * a / g0), root)
+    dphi = np.where(steep, np.sqrt(4.0 * a / g0), 2.0 * a / root)
+    h = phi + ddot
     curv = (np.einsum("ij,ij->i", dv, dv) - ddot * ddot) / d_safe
-    lb = (-prm.gamma * h - 2.0 * prm.a_brake * ddot / r) / (1.0 + 2.0 * prm.a_brake * prm.lag / r) - curv
+    lb = (-prm.gamma * h - dphi * ddot) / (1.0 + prm.lag * dphi) - curv
     return n, 0.5 * lb, h
 
 
@@ -128,7 +134,9 @@ class BrakingBarrier(AvoidanceFilter):
     def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel, own_ids=None, nb_ids=None):
         own_pos, own_vel = np.asarray(own_pos, float), np.asarray(own_vel, float)
         speed = np.sqrt(np.einsum("ij,ij->i", own_vel, own_vel))
-        return self._filter(u_nom, own_pos, own_vel, speed, np.asarray(recv, np.intp), np.asarray(nb_pos, float), np.asarray(nb_vel, float))
+        return self._filter(
+            u_nom, own_pos, own_vel, speed, np.asarray(recv, np.intp), np.asarray(nb_pos, float), np.asarray(nb_vel, float)
+        )
 
     # --------------------------------------------------------------------------------------------- the filter
     def _filter(self, u_nom, own_pos, own_vel, own_speed, recv, nb_pos, nb_vel):

@@ -1,0 +1,144 @@
+"""The priority allocation and the braking-barrier safety layer (docs/design.md §3.2–3.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from encircle.control.limits import clip_norm, speed_capped_accel
+from encircle.control.safety.allocation import budget_scale, priority_accel
+from encircle.control.safety.barrier import BarrierParams, BrakingBarrier, barrier_range, barrier_rows, make_braking_barrier
+
+PRM = BarrierParams(Rs=1.3, a_brake=3.0, lag=0.17, period=0.05, a_max=6.0)
+vec = arrays(np.float64, (6, 3), elements=st.floats(-20, 20))
+
+
+@given(vec, vec)
+def test_budget_scale_is_the_largest_that_fits(a, t):
+    a, _ = clip_norm(a, 6.0)
+    s = budget_scale(a, t, 6.0)
+    assert np.all((s >= 0) & (s <= 1))
+    assert np.all(np.linalg.norm(a + s[:, None] * t, axis=1) <= 6.0 * (1 + 1e-9))
+    grow = (s < 1) & (np.linalg.norm(t, axis=1) > 1e-6)
+    assert np.all(np.linalg.norm(a[grow] + (s[grow] + 1e-6)[:, None] * t[grow], axis=1) > 6.0 - 1e-9)
+
+
+@given(vec, vec, arrays(np.float64, (6, 3), elements=st.floats(-4, 4)))
+def test_priority_keeps_the_avoidance_part_and_the_paper_where_nobody_pushes(t, a, vel):
+    a[:2] = 0.0  # two agents without a push
+    U, lim = priority_accel(t, a, vel, 6.0, 0.05, 1.2)
+    ac, _ = clip_norm(a, 6.0)
+    paper, _ = speed_capped_accel(clip_norm(t, 6.0)[0], vel, 0.05, 1.2)
+    np.testing.assert_array_equal(U[:2], paper[:2])
+    pushed = np.any(a != 0, axis=1)
+    if not pushed.any():
+        return
+    # the avoidance part is flown whole: U − a_av is a non-negative multiple of the capped tracking part
+    rest = U[pushed] - ac[pushed]
+    cross = np.cross(rest, paper[pushed])
+    assert np.allclose(cross, 0.0, atol=1e-6 * (1 + np.abs(paper[pushed]).max()) * (1 + np.abs(rest).max()))
+    assert np.all(np.einsum("ij,ij->i", rest, paper[pushed]) >= -1e-9)
+    assert np.all(np.linalg.norm(U[pushed], axis=1) <= 6.0 * (1 + 1e-9))
+
+
+def test_speed_cap_does_not_cancel_a_separating_push():
+    # at the cap, moving east; a neighbour ahead pushes west-east? here: pushes further east (away from one behind)
+    vel = np.array([[1.2, 0.0, 0.0]])
+    track = np.zeros((1, 3))
+    push = np.array([[3.0, 0.0, 0.0]])
+    U, _ = priority_accel(track, push, vel, 6.0, 0.05, 1.2)
+    assert U[0, 0] == pytest.approx(3.0)
+    old, _ = speed_capped_accel(track + push, vel, 0.05, 1.2)  # the paper's order: the cap removes the push
+    assert old[0, 0] == pytest.approx(0.0)
+
+
+def _rand_states(rng, n, spacing, speed):
+    """n agents on a jittered square grid (no two closer than ``spacing − 0.6`` m), random velocities and commands."""
+    side = int(np.ceil(np.sqrt(n)))
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n] * spacing
+    pos = np.column_stack([g + rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(-5.2, -4.8, n)])
+    vel = rng.normal(0, speed, (n, 3))
+    vel[:, 2] *= 0.1
+    return pos, vel, rng.normal(0, 3, (n, 3))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_swarm_equals_edges_and_meets_every_row(seed):
+    """Contract: with a perfect transport ``swarm`` and ``edges`` give the same commands; the commands meet
+    every row of every pair within range; an agent whose nominal meets its rows keeps it exactly."""
+    rng = np.random.default_rng(seed)
+    pos, vel, u = _rand_states(rng, 40, 2.4, 0.8)
+    bb = BrakingBarrier(PRM)
+    us = bb.swarm(u, pos, vel)
+    n = len(pos)
+    recv = np.repeat(np.arange(n), n - 1)
+    src = np.array([j for i in range(n) for j in range(n) if j != i])
+    ue = BrakingBarrier(PRM).edges(u, pos, vel, recv, pos[src], vel[src])
+    np.testing.assert_allclose(us, ue, atol=1e-7)
+    # per agent alone (M = 1, as an agent process does)
+    for i in range(0, n, 7):
+        others = np.delete(np.arange(n), i)
+        ui = BrakingBarrier(PRM).edges(
+            u[i : i + 1], pos[i : i + 1], vel[i : i + 1], np.zeros(n - 1, np.intp), pos[others], vel[others]
+        )
+        np.testing.assert_allclose(ui[0], us[i], atol=1e-7)
+    dp = pos[recv] - pos[src]
+    nrm, b, _ = barrier_rows(dp, vel[recv] - vel[src], PRM)
+    w = np.linalg.norm(vel[recv], axis=1) + np.linalg.norm(vel[src], axis=1) + 2 * PRM.a_max * PRM.period
+    inr = np.linalg.norm(dp, axis=1) <= barrier_range(w, PRM)
+    lhs = np.einsum("ij,ij->i", nrm, us[recv])
+    assert bb.counters()["safety_infeasible"] == 0
+    assert np.all(lhs[inr] >= b[inr] - 1e-6)
+    meets = np.einsum("ij,ij->i", nrm, u[recv]) >= b - 1e-9 * (1 + np.abs(b))
+    untouched = np.array([np.all(meets[(recv == i) & inr]) for i in range(n)])
+    np.testing.assert_array_equal(us[untouched], u[untouched])
+    assert bb.counters()["safety_interventions"] == int((~untouched).sum()) > 0
+
+
+def test_rows_only_for_pairs_within_the_speed_range():
+    """Sparse: a spread-out swarm at rest builds no row; the range grows with the speeds as (F1)."""
+    g = np.stack(np.meshgrid(np.arange(20) * 2.6, np.arange(20) * 2.6), -1).reshape(-1, 2)
+    pos = np.column_stack([g, np.full(len(g), -5.0)])
+    bb = BrakingBarrier(PRM)
+    u = np.zeros_like(pos)
+    bb.swarm(u, pos, np.zeros_like(pos))
+    assert bb.rows == 0  # at rest the range is Rs + one period: 1.3 + 0.6·0.22 + 0.36/12 < 2.6
+    assert barrier_range(6.0, PRM) == pytest.approx(1.3 + 6 * 0.22 + 36 / 12)
+    vel = np.zeros_like(pos)
+    vel[:, 0] = 3.0
+    vel[::2, 0] = -3.0
+    bb.swarm(u, pos, vel)
+    assert 0 < bb.rows < 0.2 * len(pos) * (len(pos) - 1)
+
+
+def _two_agents(v, filt, lag_steps, steps=400, T=0.05):
+    """Two point masses head-on, each commanding full speed towards the other (nominal), the command
+    applied ``lag_steps`` periods late (then held for a period) and clipped to a_max."""
+    p = np.array([[-6.0, 0.0, -5.0], [6.0, 0.0, -5.0]])
+    vel = np.array([[v, 0, 0], [-v, 0, 0]], float)
+    queue = [np.zeros((2, 3))] * lag_steps
+    dmin = np.inf
+    for _ in range(steps):
+        u_nom = 2.0 * (np.array([[v, 0, 0], [-v, 0, 0]]) - vel)
+        u, _ = clip_norm(filt(u_nom, p, vel), 6.0)
+        queue.append(u)
+        a = queue.pop(0)
+        for _ in range(10):
+            vel = vel + a * T / 10
+            p = p + vel * T / 10
+        dmin = min(dmin, float(np.linalg.norm(p[0] - p[1])))
+    return dmin
+
+
+@settings(deadline=None, max_examples=6)
+@given(st.floats(0.5, 4.0), st.integers(0, 2))
+def test_head_on_pair_stops_outside_rs_with_lag(v, lag_steps):
+    """The barrier's lag is the delay plus the period the command is held: the pair stops at Rs. (Its
+    first-order prediction covers delays up to about 2 periods beyond the hold; with 3 the pair
+    overshoots by ~6 cm, docs/design.md §7.)"""
+    f = make_braking_barrier(Rs=1.3, a_brake=3.0, lag=(lag_steps + 1) * 0.05, period=0.05, a_max=6.0)
+    assert _two_agents(v, f, lag_steps) >= 1.3 - 1e-6
+    assert _two_agents(v, lambda u, p, vel: u, lag_steps) < 1.3  # without it they collide
