@@ -100,7 +100,7 @@ def _head_on(method: str | None, avoidance: str = "hooke"):
         "seed": 0,
         "duration_s": 14.0,
         "vehicle": {"model": "point_mass"},
-        "avoidance": {"method": avoidance},
+        "avoidance": {"method": avoidance, "safety": "none"},  # the method's own avoidance, without the safety layer
         "noise": {"position_sigma_m": [0, 0], "velocity_sigma_mps": 0},
         "targets": [{"id": "T", "trajectory": {"type": "static", "position_m": [0, 0]}}],
         "agents": [{"id": "a", "start_m": [-5, 0], "altitude_m": 5}, {"id": "b", "start_m": [5, 0.2], "altitude_m": 5}],

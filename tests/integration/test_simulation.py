@@ -46,7 +46,14 @@ def _swap_scenario(starts, vels, slots_order, radius, duration=20.0, avoidance="
             "seed": 0,
             "duration_s": duration,
             "vehicle": {"model": "point_mass", "max_accel_mps2": AMAX},
-            "avoidance": {"method": avoidance, "form": form, "Rc_m": RC, "Rs_m": RS},
+            # avoidance off means the safety layer off too (it would keep the pair apart on its own)
+            "avoidance": {
+                "method": avoidance,
+                "form": form,
+                "Rc_m": RC,
+                "Rs_m": RS,
+                **({"safety": "none"} if avoidance == "none" else {}),
+            },
             "noise": {"position_sigma_m": [0, 0], "velocity_sigma_mps": 0},
             "targets": [{"id": "T", "trajectory": {"type": "static", "position_m": [0.0, 0.0]}}],
             "agents": agents,

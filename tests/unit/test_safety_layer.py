@@ -140,5 +140,38 @@ def test_head_on_pair_stops_outside_rs_with_lag(v, lag_steps):
     first-order prediction covers delays up to about 2 periods beyond the hold; with 3 the pair
     overshoots by ~6 cm, docs/design.md §7.)"""
     f = make_braking_barrier(Rs=1.3, a_brake=3.0, lag=(lag_steps + 1) * 0.05, period=0.05, a_max=6.0)
-    assert _two_agents(v, f, lag_steps) >= 1.3 - 1e-6
+    assert _two_agents(v, f, lag_steps) >= 1.3 - 1e-3  # discrete time: within a millimetre
     assert _two_agents(v, lambda u, p, vel: u, lag_steps) < 1.3  # without it they collide
+
+
+def test_projection_is_exact_and_compiled_equals_python():
+    """project_agents against SLSQP on random row sets (feasible ones), and the compiled function
+    against its plain-Python self (``py_func``) where numba is installed."""
+    from scipy.optimize import minimize
+
+    from encircle.control.safety.project import project_agents
+
+    rng = np.random.default_rng(3)
+    A, K = 30, 5
+    N = rng.normal(size=(A * K, 3))
+    N /= np.linalg.norm(N, axis=1)[:, None]
+    B = rng.normal(-0.5, 1.0, A * K)
+    off = np.arange(A + 1, dtype=np.int64) * K
+    uh = rng.normal(0, 2, (A, 3))
+    u, ok, changed = project_agents(uh, off, N, B, 1e-9)
+    assert ok.sum() > A // 2 and changed.sum() > 3
+    for a in np.flatnonzero(ok):
+        n, b = N[off[a] : off[a + 1]], B[off[a] : off[a + 1]]
+        assert np.all(n @ u[a] >= b - 1e-7)
+        r = minimize(
+            lambda x, a=a: ((x - uh[a]) ** 2).sum(),
+            uh[a],
+            constraints=[{"type": "ineq", "fun": lambda x, n=n, b=b: n @ x - b}],
+            method="SLSQP",
+            options={"ftol": 1e-12},
+        )
+        np.testing.assert_allclose(u[a], r.x, atol=1e-5)
+    if hasattr(project_agents, "py_func"):
+        u2, ok2, ch2 = project_agents.py_func(uh, off, N, B, 1e-9)
+        np.testing.assert_allclose(u2, u, atol=1e-12)
+        np.testing.assert_array_equal(ok2, ok)

@@ -282,10 +282,14 @@ def _finalize_priority(
     U, capped = priority_accel(u_track, u - u_track, x.own.vel, cfg.a_max, cfg.period, v_cap, cap_the_sum=law.safety is not None)
     if law.safety is not None:
         law.safety.set_speed_cap(v_cap)
+        U0 = U
         if neighbours is None:
-            U = law.safety.swarm(U, x.own.pos, x.own.vel)
+            U = law.safety.swarm(U0, x.own.pos, x.own.vel)
         else:
             nb = neighbours
-            U = law.safety.edges(U, x.own.pos, x.own.vel, nb.recv, nb.pos, nb.vel, own_ids=nb.own_ids, nb_ids=nb.ids)
+            U = law.safety.edges(U0, x.own.pos, x.own.vel, nb.recv, nb.pos, nb.vel, own_ids=nb.own_ids, nb_ids=nb.ids)
+        # the barrier's correction keeps the budget first, the allocated command is scaled into what remains
+        U, lim = priority_accel(U0, U - U0, x.own.vel, cfg.a_max, cfg.period, None)
+        capped = capped | lim
     sp, capped2 = law.finalize(cfg, U, x.own.vel, x.yaw, None)
     return sp, capped | capped2

@@ -21,10 +21,11 @@ solves its own problem from the states it has::
     min_u |u − û_i|²   s.t.   n_ij · u ≥ b_ij = ½ [ (−γ h − φ'(g) ḋ) / (1 + t_lag φ'(g)) − (|Δv|² − ḋ²)/d ]
 
 for every neighbour j within the *barrier range* of the pair (below), with an
-L1-penalized slack per row (weight ``slack_weight``: exact when the problem is feasible; counted as
-``safety_infeasible`` when a slack is used). An agent whose ``û_i`` meets all its rows keeps it
-exactly; the others are solved together in one sparse block-diagonal OSQP problem (separable, so it is
-the same as solving each agent alone). ``swarm`` (the simulator) and ``edges`` (one agent over MQTT,
+exact solution by :func:`~encircle.control.safety.project.project_agents` (at most 3 rows are active
+in R³; compiled with numba where it is installed). An agent whose ``û_i`` meets all its
+rows keeps it exactly. Where an agent's rows contradict each other (squeezed from opposite sides), its
+problem gets an L1-penalized slack per row (weight ``slack_weight``) and is solved with OSQP, all such
+agents in one sparse block-diagonal problem; counted as ``safety_infeasible`` when a slack is used. ``swarm`` (the simulator) and ``edges`` (one agent over MQTT,
 with the neighbour states it received) build the same rows and give the same commands.
 
 Barrier range: a pair whose speeds are ``|v_i|, |v_j|`` can close at most at ``w = |v_i| + |v_j| + 2
@@ -42,6 +43,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from encircle.control.filters import AvoidanceFilter
+from encircle.control.safety.project import project_agents
 
 
 @dataclass(frozen=True)
@@ -102,9 +104,15 @@ class BrakingBarrier(AvoidanceFilter):
 
     name = "braking-barrier"
 
-    def __init__(self, prm: BarrierParams, pairs_within: Callable[[np.ndarray, float], np.ndarray] | None = None):
+    def __init__(
+        self,
+        prm: BarrierParams,
+        pairs_within: Callable[[np.ndarray, float], np.ndarray] | None = None,
+        project: Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]] = project_agents,
+    ):
         self.prm = prm
         self._pairs_within = pairs_within
+        self._project = project
         self.sensing_range = float(barrier_range(0.0, prm))  # grows with the speeds; see barrier_range
         self.interventions = 0
         self.infeasible = 0
@@ -159,12 +167,30 @@ class BrakingBarrier(AvoidanceFilter):
         bad = slack < -prm.tol * (1.0 + np.abs(b))
         if not bad.any():
             return u
-        active = np.unique(recv[bad])
-        sel = np.isin(recv, active)
-        u_act, used_slack = _solve_blocks(u[active], np.searchsorted(active, recv[sel]), n[sel], b[sel], prm)
+        is_active = np.zeros(len(u), dtype=bool)
+        is_active[recv[bad]] = True
+        active = np.flatnonzero(is_active)
+        sel = np.flatnonzero(is_active[recv])
+        sel = sel[np.argsort(recv[sel], kind="stable")]
+        row_agent = np.searchsorted(active, recv[sel])
+        offsets = np.searchsorted(row_agent, np.arange(len(active) + 1))
+        u_act, ok, _ = self._project(
+            np.ascontiguousarray(u[active]),
+            offsets.astype(np.int64),
+            np.ascontiguousarray(n[sel]),
+            np.ascontiguousarray(b[sel]),
+            prm.tol,
+        )
+        if not ok.all():  # rows that contradict each other: the L1-penalized QP (OSQP) for those agents
+            hard = np.flatnonzero(~ok)
+            rows = np.isin(row_agent, hard)
+            u_hard, used_slack = _solve_blocks(
+                u[active[hard]], np.searchsorted(hard, row_agent[rows]), n[sel][rows], b[sel][rows], prm
+            )
+            u_act[hard] = u_hard
+            self.infeasible += int(used_slack.sum())
         u[active] = u_act
         self.interventions += len(active)
-        self.infeasible += int(used_slack.sum())
         return u
 
 
@@ -186,7 +212,7 @@ def _solve_blocks(u_hat: np.ndarray, row_agent: np.ndarray, n: np.ndarray, b: np
     new_api = int(str(osqp.__version__).split(".")[0]) >= 1
     polish = {"polishing": True} if new_api else {"polish": True}
     prob = osqp.OSQP()
-    prob.setup(P, q, A, lo, hi, verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, **polish)
+    prob.setup(P, q, A, lo, hi, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iter=4000, **polish)
     res = prob.solve(raise_error=False) if new_api else prob.solve()
     x = np.asarray(res.x, dtype=float)
     if x.shape != (nv,) or not np.all(np.isfinite(x)):
