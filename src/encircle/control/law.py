@@ -288,8 +288,5 @@ def _finalize_priority(
         else:
             nb = neighbours
             U = law.safety.edges(U0, x.own.pos, x.own.vel, nb.recv, nb.pos, nb.vel, own_ids=nb.own_ids, nb_ids=nb.ids)
-        # the barrier's correction keeps the budget first, the allocated command is scaled into what remains
-        U, lim = priority_accel(U0, U - U0, x.own.vel, cfg.a_max, cfg.period, None)
-        capped = capped | lim
     sp, capped2 = law.finalize(cfg, U, x.own.vel, x.yaw, None)
     return sp, capped | capped2

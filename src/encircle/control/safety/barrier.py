@@ -113,6 +113,9 @@ class BrakingBarrier(AvoidanceFilter):
         self.prm = prm
         self._pairs_within = pairs_within
         self._project = project
+        # compile (or load from numba's cache) now, not at the first intervention: an agent process in
+        # lockstep must not stall mid-mission
+        project(np.zeros((1, 3)), np.array([0, 1], dtype=np.int64), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), prm.tol)
         self.sensing_range = float(barrier_range(0.0, prm))  # grows with the speeds; see barrier_range
         self.interventions = 0
         self.infeasible = 0
