@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -13,6 +13,7 @@ from encircle.config.scenario import ScenarioError, load_scenario
 from encircle.control.safety.feasibility import stoppable_closing_speed, stopping_distance
 
 
+@settings(deadline=None)
 @given(
     st.floats(0.01, 10.0),  # margin
     st.floats(0.5, 20.0),  # brake

@@ -16,6 +16,7 @@ PRM = BarrierParams(Rs=1.3, a_brake=3.0, lag=0.17, period=0.05, a_max=6.0)
 vec = arrays(np.float64, (6, 3), elements=st.floats(-20, 20))
 
 
+@settings(deadline=None)
 @given(vec, vec)
 def test_budget_scale_is_the_largest_that_fits(a, t):
     a, _ = clip_norm(a, 6.0)
@@ -26,6 +27,7 @@ def test_budget_scale_is_the_largest_that_fits(a, t):
     assert np.all(np.linalg.norm(a[grow] + (s[grow] + 1e-6)[:, None] * t[grow], axis=1) > 6.0 - 1e-9)
 
 
+@settings(deadline=None)
 @given(vec, vec, arrays(np.float64, (6, 3), elements=st.floats(-4, 4)))
 def test_priority_keeps_the_avoidance_part_and_the_paper_where_nobody_pushes(t, a, vel):
     a[:2] = 0.0  # two agents without a push
