@@ -29,7 +29,9 @@ def build_control_law(scn: Scenario, mission: Mission) -> ControlLaw:
             slot_p, slot_v, slot_a = x.target.p + x.formation.p, x.target.v + x.formation.v, x.target.a + x.formation.a
             return baseline_formation(scn, mission, u, x.own.pos, x.own.vel, x.hold.tracking, slot_p, slot_v, slot_a, cfg.gamma1)
 
-    return ControlLaw(cfg, mission.avoidance, nominal, fin, formation_law, deadlock=deadlock_resolver(scn, mission), safety=mission.safety)
+    return ControlLaw(
+        cfg, mission.avoidance, nominal, fin, formation_law, deadlock=deadlock_resolver(scn, mission), safety=mission.safety
+    )
 
 
 def deadlock_resolver(scn: Scenario, mission: Mission) -> DeadlockResolver | None:
