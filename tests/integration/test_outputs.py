@@ -329,3 +329,17 @@ def test_replay_of_a_run_folder_gives_its_metrics_and_figures_again(tmp_path, fm
     assert (tmp_path / "again" / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
     r = CliRunner().invoke(app, ["replay", str(tmp_path), "-o", str(tmp_path / "x")])
     assert r.exit_code == 2 and "not a run folder" in r.stderr
+
+
+def test_a_failure_in_the_table_writer_thread_reaches_the_run(tmp_path, monkeypatch):
+    from encircle.sim.tables import TableWriter
+
+    monkeypatch.setattr(stream_mod, "PIECE_ROWS", 7 * 5)
+
+    def full(self, tb):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(TableWriter, "write_arrow", full)
+    scn = load_scenario("paper-encircle-5v1", {**FAST, "log.store": "stream", "log.dir": str(tmp_path / "live")})
+    with pytest.raises(OSError, match="No space left"):
+        simulate(scn)

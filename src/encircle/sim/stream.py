@@ -6,7 +6,9 @@ what writes an in-memory log's tables, piece by piece, so both stores write the 
 
 from __future__ import annotations
 
+import queue
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +124,30 @@ class StreamLog:
         self.r0 = 0  # first record in the buffer
         self.n = 0  # records written so far
         self.closed = False
+        self._error: BaseException | None = None
+        self._jobs: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        if self.fmt == "parquet":  # row groups are encoded and compressed beside the simulation
+            self._jobs = queue.Queue(maxsize=1)  # at most one piece waiting: memory stays bounded
+            self._thread = threading.Thread(target=self._work, name="encircle-tables", daemon=True)
+            self._thread.start()
+
+    def _work(self) -> None:
+        assert self._jobs is not None
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            if self._error is None:
+                try:
+                    for name, tb in job:
+                        self.writers[name].write_arrow(tb)
+                except BaseException as exc:  # raised again in the simulator's thread
+                    self._error = exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise self._error
 
     @property
     def records(self) -> int:
@@ -144,21 +170,38 @@ class StreamLog:
         if n <= 0:
             return
         piece = self.buf.slice(0, n)
-        for name, cols in record_pieces(piece, self.m, self.labels).items():
-            self.writers[name].write(cols)
+        cols = record_pieces(piece, self.m, self.labels)
+        if self._jobs is not None:
+            self._raise()
+            tables = [(name, self.writers[name].table(c)) for name, c in cols.items()]
+            self._jobs.put([(name, tb) for name, tb in tables if tb is not None])
+        else:
+            for name, c in cols.items():
+                self.writers[name].write(c)
         for red in self.reduced.values():
             red.update(self.r0, piece)
         self.r0 += n
 
+    def _stop(self) -> None:
+        if self._thread is not None and self._jobs is not None:
+            self._jobs.put(None)
+            self._thread.join()
+            self._thread = None
+
     def close(self) -> None:
         if self.closed:
             return
-        self._flush(self.n - self.r0)
+        try:
+            self._flush(self.n - self.r0)
+        finally:
+            self._stop()
+        self._raise()
         for w in self.writers.values():
             w.close()
         self.closed = True
 
     def abort(self) -> None:
+        self._stop()
         for w in self.writers.values():
             w.abort()
         self.closed = True

@@ -183,6 +183,13 @@ class TableWriter:
         self.rows += n
 
     def _write_parquet(self, piece: dict[str, Any]) -> None:
+        tb = self.table(piece)
+        if tb is not None:
+            self.write_arrow(tb)
+
+    def table(self, piece: dict[str, Any]):
+        """A piece as the Arrow table of one row group (Parquet; None when empty). It holds copies: the
+        piece's arrays may be reused as soon as this returns."""
         import pyarrow as pa
 
         arrays = []
@@ -194,22 +201,25 @@ class TableWriter:
                     key = id(names)
                     if key not in self._dicts:
                         self._dicts[key] = (names, pa.array([str(s) for s in names], pa.string()))
-                    arrays.append(pa.DictionaryArray.from_arrays(pa.array(np.asarray(codes, np.int32)), self._dicts[key][1]))
+                    arrays.append(pa.DictionaryArray.from_arrays(pa.array(np.array(codes, np.int32)), self._dicts[key][1]))
                 else:
                     arrays.append(pa.array([str(s) for s in v], pa.string()).dictionary_encode())
             elif c.kind in ("time", "f64"):
-                arrays.append(pa.array(np.asarray(v, dtype=np.float64)))
+                arrays.append(pa.array(np.array(v, dtype=np.float64)))
             elif c.kind == "flags":
                 arrays.append(pa.array(np.asarray(v).astype(np.int8)))
             elif c.kind == "int":
                 arrays.append(pa.array(np.asarray(v).astype(np.int64)))
             else:
                 arrays.append(pa.array(_on_grid(v, c.step)))
-        n = len(arrays[0]) if arrays else 0
-        if n == 0:
-            return
-        self._pq.write_table(pa.Table.from_arrays(arrays, schema=self._schema), row_group_size=n)
-        self.rows += n
+        if not arrays or len(arrays[0]) == 0:
+            return None
+        return pa.Table.from_arrays(arrays, schema=self._schema)
+
+    def write_arrow(self, tb) -> None:
+        """Append a table from :meth:`table` as one row group (releases the GIL while it encodes)."""
+        self._pq.write_table(tb, row_group_size=len(tb))
+        self.rows += len(tb)
 
     def close(self) -> Path:
         if self._fh is not None:
