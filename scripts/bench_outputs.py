@@ -9,9 +9,12 @@ and after it), the outputs' size, peak RSS, and the figures and animation drawn 
 A first short child compiles the numba kernels into their cache (not reported), so that no measured
 run pays for compilation. Each run is a child process (``--child``) that writes the scenario as YAML and calls the CLI's
 ``run_scenario`` (footprint line, resource guard, staging, progress) with the writer's methods timed:
-``StreamLog._flush`` (building a piece, writing its row groups, feeding the reducers) and ``write_run``
-(moving the tables in, ``pair_min_distance``, ``metrics.json``, figures). The simulation time is
-``simulate``'s wall time less the time in ``_flush``. Peak RSS is the child's ``ru_maxrss``. Figures are
+``StreamLog._flush`` (building a piece and its Arrow tables, feeding the reducers, handing the tables to
+the writer thread, waiting when it is a piece behind), ``StreamLog.close`` (the last piece and the wait
+for the writer thread) and ``write_run`` (moving the tables in, ``pair_min_distance``, ``metrics.json``,
+figures): their sum is the outputs' time. The simulation time is ``simulate``'s wall time less
+``_flush`` and ``close``. The writer thread's own time (encoding and compressing the row groups, while
+the simulation goes on) is reported apart (``writer_thread_s``). Peak RSS is the child's ``ru_maxrss``. Figures are
 timed apart (``--figures``: one more run, of the shortest duration, with plots and animation on):
 ``write_scale_figures`` and ``write_scale_animation`` from the aggregates the run kept.
 
@@ -88,8 +91,27 @@ def child(args) -> None:
     scn_path.write_text(
         yaml.safe_dump(scale_scenario(args.groups, args.per_group, args.duration, fmt=args.format), sort_keys=False)
     )
-    timers = {"flush_s": 0.0, "simulate_s": 0.0, "write_run_s": 0.0}
+    from encircle.sim.tables import TableWriter
+
+    timers = {"flush_s": 0.0, "close_s": 0.0, "writer_thread_s": 0.0, "simulate_s": 0.0, "write_run_s": 0.0}
     flush0, sim0, wr0 = StreamLog._flush, runner.simulate, output.write_run
+    close0, arrow0 = StreamLog.close, TableWriter.write_arrow
+
+    def close(self):  # the last piece, and the wait for the writer thread
+        t0, f0 = time.perf_counter(), timers["flush_s"]
+        try:
+            return close0(self)
+        finally:  # the last _flush is counted in flush_s already
+            timers["close_s"] += time.perf_counter() - t0 - (timers["flush_s"] - f0)
+
+    def write_arrow(self, tb):  # in the writer thread, beside the simulation
+        t0 = time.perf_counter()
+        try:
+            return arrow0(self, tb)
+        finally:
+            timers["writer_thread_s"] += time.perf_counter() - t0
+
+    StreamLog.close, TableWriter.write_arrow = close, write_arrow  # type: ignore[method-assign]
 
     def flush(self, n):
         t0 = time.perf_counter()
