@@ -343,3 +343,15 @@ def test_a_failure_in_the_table_writer_thread_reaches_the_run(tmp_path, monkeypa
     scn = load_scenario("paper-encircle-5v1", {**FAST, "log.store": "stream", "log.dir": str(tmp_path / "live")})
     with pytest.raises(OSError, match="No space left"):
         simulate(scn)
+
+
+def test_a_streamed_logs_own_temporary_folder_goes_with_it():
+    import gc
+    import os
+
+    res = simulate(load_scenario("paper-encircle-5v1", {**FAST, "duration_s": 1.0, "log.store": "stream"}))
+    d = res.log.store_dir
+    assert sorted(os.listdir(d)) == ["distance.parquet", "targets.parquet", "timeseries.parquet"]
+    del res
+    gc.collect()
+    assert not os.path.exists(d)

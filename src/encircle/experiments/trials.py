@@ -82,7 +82,7 @@ def run_trial(args, metrics_out: dict | None = None) -> tuple[dict, dict | None]
         "control_ms": m["control_time_ms"]["median"],
     }
     log = None
-    if keep_log:
+    if keep_log and hasattr(res.log, "pos"):  # a streamed log (a very large trial) keeps no arrays to plot
         L = res.log
         log = {
             "t": L.t,

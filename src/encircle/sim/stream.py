@@ -7,8 +7,10 @@ what writes an in-memory log's tables, piece by piece, so both stores write the 
 from __future__ import annotations
 
 import queue
+import shutil
 import tempfile
 import threading
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -106,11 +108,14 @@ def open_log(cfg, K: int, m: Mission):
 class StreamLog:
     """A log that lives in the run's tables (see the module docstring): ``reduced`` holds the reducers, whose
     results the metrics, ``pair_min_distance`` and the figures use; ``files`` are the tables, in
-    ``store_dir``. Nothing it keeps grows with the number of records."""
+    ``store_dir`` (``log.dir``; without it a temporary folder, removed when the log is — ``write_run``
+    moves the tables out). Nothing it keeps grows with the number of records."""
 
     def __init__(self, cfg, K: int, m: Mission):
         folder = Path(cfg.dir) if cfg.dir else Path(tempfile.mkdtemp(prefix="encircle-log-"))
         folder.mkdir(parents=True, exist_ok=True)
+        if not cfg.dir:  # a folder of our own: removed with this log (write_run moves the tables out first)
+            weakref.finalize(self, shutil.rmtree, str(folder), True)
         self.store_dir = str(folder)
         self.m, self.K, self.fmt = m, K, cfg.format
         N, M = m.n, len(m.targets)
