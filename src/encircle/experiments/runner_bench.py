@@ -5,8 +5,8 @@ For each N (groups of 20, :func:`~encircle.experiments.swarm_scenario.swarm_scen
 kernels, rigid body, a moving target per group) it measures, in this order and in the same process:
 
 * **kernels alone** — the bench harness's full period (law + rigid body, :func:`encircle.experiments.bench.time_path`)
-  on the synthetic swarm of the same N, with 1 thread and with every thread numba has: the floor a run
-  could reach;
+  on the synthetic swarm of the same N, with 1 thread and with every thread numba has (medians; the mean
+  with every thread × the run's periods is the floor a run could reach);
 * **simulate()** — the whole run through :func:`encircle.sim.runner.simulate` (scenario built and
   validated beforehand, kernels compiled), with its own breakdown (control law, vehicle model, distance
   check, the rest) from ``SimResult.extra["timing_s"]``;
@@ -44,8 +44,8 @@ def _threads() -> int:
     return int(numba.get_num_threads())
 
 
-def kernel_only(n: int, threads: int, budget_s: float = 3.0) -> float:
-    """Median full period (law + rigid body) of the bench harness at N with ``threads`` numba threads (s)."""
+def kernel_only(n: int, threads: int, budget_s: float = 3.0) -> tuple[float, float]:
+    """Median and mean full period (law + rigid body) of the bench harness at N with ``threads`` numba threads (s)."""
     import numba
 
     from encircle.control.avoidance import HookeParams
@@ -57,7 +57,7 @@ def kernel_only(n: int, threads: int, budget_s: float = 3.0) -> float:
         r = B.time_path(B.NumbaPath(B.bench_swarm(n), HookeParams()), 30, budget_s)
     finally:
         numba.set_num_threads(old)
-    return float(r["full_s"])
+    return float(r["full_s"]), float(r["full_mean_s"])
 
 
 def time_simulate(n: int, duration_s: float, threads: int) -> dict:
@@ -197,8 +197,7 @@ def run_runner_bench(
     rows = []
     for n in ns:
         row: dict = {"N": n, "groups": max(1, n // 20), "duration_s": duration_s, "threads": threads}
-        k1 = kernel_only(n, 1, budget_s)
-        kt = kernel_only(n, threads, budget_s) if threads > 1 else k1
+        (k1, _), (kt, kt_mean) = kernel_only(n, 1, budget_s), kernel_only(n, threads, budget_s)
         row.update({"kernel_1t_ms": 1e3 * k1, f"kernel_{threads}t_ms": 1e3 * kt, "threads_speedup": k1 / kt})
         s = time_simulate(n, duration_s, threads)
         K = s["periods"]
@@ -207,8 +206,9 @@ def run_runner_bench(
         row.update(
             {
                 "simulate_per_sim_s": s["simulate_s"] / duration_s,
-                "kernel_per_sim_s": kt * K / duration_s,
-                "simulate_over_kernel": s["simulate_s"] / (kt * K),
+                "kernel_per_sim_s": kt_mean * K / duration_s,
+                "simulate_over_kernel": s["simulate_s"] / (kt_mean * K),
+                "simulate_over_in_run_kernels": s["simulate_s"] / (s["control_s"] + s["vehicle_s"]),
                 "in_run_kernels_per_sim_s": (s["control_s"] + s["vehicle_s"]) / duration_s,
                 "distance_per_sim_s": s["distance_s"] / duration_s,
                 "rest_per_sim_s": rest / duration_s,
@@ -235,7 +235,8 @@ def format_runner_row(r: dict) -> str:
     s = (
         f"N={r['N']:>7} groups={r['groups']:>5}: simulate {r['simulate_per_sim_s']:.4g} s/sim-s "
         f"(kernels {r['in_run_kernels_per_sim_s']:.3g}, distance {r['distance_per_sim_s']:.3g}, rest {r['rest_per_sim_s']:.3g}) | "
-        f"kernels alone {r['kernel_per_sim_s']:.4g} s/sim-s → ×{r['simulate_over_kernel']:.2f} | "
+        f"kernels alone {r['kernel_per_sim_s']:.4g} s/sim-s → ×{r['simulate_over_kernel']:.2f} "
+        f"(× its own kernel time {r['simulate_over_in_run_kernels']:.2f}) | "
         f"period {r['kernel_1t_ms']:.3g} ms 1 thread, {r[f'kernel_{t}t_ms']:.3g} ms {t} threads (×{r['threads_speedup']:.2f})"
     )
     if "cli_per_sim_s" in r:
@@ -255,7 +256,7 @@ def runner_markdown(res: dict) -> str:
         "simulate() s per sim-s",
         "of which kernels / distance check / rest",
         f"kernels alone ({t} threads)",
-        "simulate ÷ kernels",
+        "simulate ÷ kernels alone / ÷ its own kernel time",
         "period 1 thread / " + f"{t} threads (×)",
         "encircle run s per sim-s",
         "outputs, peak RSS",
@@ -276,7 +277,7 @@ def runner_markdown(res: dict) -> str:
                     f"{r['simulate_per_sim_s']:.3g}",
                     f"{r['in_run_kernels_per_sim_s']:.3g} / {r['distance_per_sim_s']:.3g} / {r['rest_per_sim_s']:.3g}",
                     f"{r['kernel_per_sim_s']:.3g}",
-                    f"{r['simulate_over_kernel']:.2f}",
+                    f"{r['simulate_over_kernel']:.2f} / {r['simulate_over_in_run_kernels']:.2f}",
                     f"{r['kernel_1t_ms']:.3g} / {r[f'kernel_{t}t_ms']:.3g} ms (×{r['threads_speedup']:.2f})",
                     cli,
                     outs,
@@ -304,8 +305,9 @@ def write_runner_bench(res: dict, out_dir: Path) -> list[Path]:
         "",
         f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs, load {m['loadavg_1m']}; numba threads {res['threads']}; {m['date_utc']}",
         "",
-        "Seconds of wall time per simulated second (1 = real time). Kernels alone: the bench harness's full period "
-        "(law + rigid body) at the same N × the run's periods; simulate ÷ kernels within this run.",
+        "Seconds of wall time per simulated second (1 = real time). Kernels alone: the bench harness's mean full "
+        "period (law + rigid body) at the same N × the run's periods; its own kernel time: the run's control law "
+        "and vehicle model; period: the harness's median, 1 thread and all threads. Ratios within this run.",
         "",
         runner_markdown(res),
     ]

@@ -39,7 +39,8 @@ def body_offsets(cfg, n: int) -> tuple[np.ndarray, int, float]:
     """A formation's n body-frame slots ``(n, 2)``, its kind and rotation rate (the terms of
     :func:`encircle.sim.mission.formation_offsets`, without the rotation)."""
     if isinstance(cfg, CircleFormation):
-        o = F.circle_offsets(n, cfg.radius_m, 0.0, np.deg2rad(cfg.phase_deg), 0.0).p[:, :2]  # a zero rotation is exact
+        ang = np.deg2rad(cfg.phase_deg) + 2 * np.pi * np.arange(n) / max(n, 1)  # formations.circle_offsets' slots
+        o = cfg.radius_m * np.stack([np.cos(ang), np.sin(ang)], axis=1)
         return o, _CIRCLE, float(np.deg2rad(cfg.rotation_deg_s))
     if isinstance(cfg, ArcBehindFormation):
         return F.arc_behind_body(n, cfg.radius_m, np.deg2rad(cfg.span_deg)), _HEADING, 0.0
