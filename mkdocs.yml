@@ -67,6 +67,7 @@ nav:
       - performance.md
       - Bench table: bench/bench.md
       - Peer table: bench/peers.md
+      - Runner table: bench/runner.md
   - Results: results.md
   - API reference:
       - api/index.md

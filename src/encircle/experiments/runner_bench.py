@@ -117,7 +117,7 @@ def time_cli_run(n: int, duration_s: float, work: Path, timeout_s: float = 3600.
 
     work.mkdir(parents=True, exist_ok=True)
     scn_path = work / f"swarm-{n}.yaml"
-    scn_path.write_text(json.dumps(swarm_scenario(n, duration_s=duration_s)))  # JSON is YAML
+    scn_path.write_text(json.dumps(swarm_scenario(n, duration_s=duration_s), separators=(",", ":")))  # JSON is YAML
     out = work / f"run-{n}"
     if outputs:
         cmd = [sys.executable, "-m", "encircle.cli.main", "run", str(scn_path), "--out", str(out), "--no-plots", "--no-animation"]
@@ -153,25 +153,25 @@ def time_cli_run(n: int, duration_s: float, work: Path, timeout_s: float = 3600.
     }
 
 
-def crazyflow_period(n: int, peers_dir: Path, timeout_s: float = 240.0) -> float | None:
-    """The median 20 Hz period of crazyflow (s) at N (``peers.py``'s script), or None (not installed, timed out)."""
+def crazyflow_period(n: int, peers_dir: Path, timeout_s: float = 240.0) -> tuple[float | None, str]:
+    """The median 20 Hz period of crazyflow (s) at N (``peers.py``'s script) and, without one, why not."""
     from encircle.experiments.peers import CRAZYFLOW_SCRIPT, ensure_peer
 
     try:
         py = ensure_peer("crazyflow", peers_dir)
     except Exception as exc:  # noqa: BLE001
-        print(f"crazyflow: could not be installed ({exc}); skipped", file=sys.stderr)
-        return None
+        return None, f"not installed ({exc})"
     script = Path(peers_dir) / "crazyflow_bench.py"
     script.write_text(CRAZYFLOW_SCRIPT)
     try:
         p = subprocess.run([str(py), str(script), str(n), "2"], capture_output=True, text=True, timeout=timeout_s, cwd=peers_dir)
     except subprocess.TimeoutExpired:
-        return None
+        return None, f"no result in {timeout_s:.0f} s"
     for line in p.stdout.splitlines():
         if line.startswith("{"):
-            return float(json.loads(line)["period_ms"]) / 1e3
-    return None
+            return float(json.loads(line)["period_ms"]) / 1e3, ""
+    tail = (p.stderr.strip().splitlines() or ["no output"])[-1]
+    return None, f"failed (exit {p.returncode}: {tail[:160]})"
 
 
 def run_runner_bench(
@@ -220,8 +220,10 @@ def run_runner_bench(
             if "cli_s" in c:
                 row["cli_per_sim_s"] = c["cli_s"] / duration_s
         if peers:
-            cf = crazyflow_period(n, peers_dir)
-            if cf is not None:
+            cf, why = crazyflow_period(n, peers_dir)
+            if cf is None:
+                row["crazyflow_note"] = why
+            else:
                 row["crazyflow_per_sim_s"] = cf / PERIOD_S
                 row["crazyflow_over_simulate"] = row["crazyflow_per_sim_s"] / row["simulate_per_sim_s"]
         rows.append(row)
@@ -246,6 +248,8 @@ def format_runner_row(r: dict) -> str:
         s += f" | encircle run: {r['cli_note']}"
     if "crazyflow_per_sim_s" in r:
         s += f" | crazyflow {r['crazyflow_per_sim_s']:.4g} s/sim-s"
+    elif "crazyflow_note" in r:
+        s += f" | crazyflow: {r['crazyflow_note']}"
     return s
 
 
@@ -268,7 +272,7 @@ def runner_markdown(res: dict) -> str:
         if "cli_per_sim_s" in r and not r["cli_outputs"]:
             cli += " (no outputs)"
         outs = f"{r['cli_output_mb']:.1f} MB, {r['cli_peak_rss_mb']:.0f} MB" if "cli_per_sim_s" in r else "—"
-        cf = f"{r['crazyflow_per_sim_s']:.3g}" if "crazyflow_per_sim_s" in r else "—"
+        cf = f"{r['crazyflow_per_sim_s']:.3g}" if "crazyflow_per_sim_s" in r else r.get("crazyflow_note", "—")
         lines.append(
             "| "
             + " | ".join(
