@@ -5,6 +5,6 @@ swarm, and the same page over a recording or a simulation's output folder.
   ``static/`` (hand-written HTML/CSS/JS, nothing from the network) and pushing JSON snapshots with a
   latest-value slot per connection;
 * ``live.LiveWeb``: snapshots of a ``GroundStation`` and the page's commands (``encircle ground --web``);
-* ``replay.ReplayPlayer``: the same snapshots from a recording / ``timeseries.csv`` (``encircle replay X --web``);
+* ``replay.ReplayPlayer``: the same snapshots from a recording / a run folder's ``timeseries`` (``encircle replay X --web``);
 * ``snapshot``: the JSON schema both share.
 """
