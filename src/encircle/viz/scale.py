@@ -63,7 +63,9 @@ def plot_trajectories(res: SimResult, d: FigureData, path: Path) -> None:
         fig.colorbar(im, ax=ax, shrink=0.7, label="agent-frames per cell")
     for j in range(d.target_pos.shape[1]):
         ax.plot(d.target_pos[:, j, 1], d.target_pos[:, j, 0], "k--", lw=0.6)
-    ax.plot(d.target_pos[-1, :, 1], d.target_pos[-1, :, 0], "k*", ms=6 if d.target_pos.shape[1] > 20 else 12)
+    M = d.target_pos.shape[1]
+    ms = 12.0 if M <= 20 else max(2.0, 12.0 * (20 / M) ** 0.5)  # many targets: small, so the density shows
+    ax.plot(d.target_pos[-1, :, 1], d.target_pos[-1, :, 0], "*", color="tab:red", ms=ms, alpha=0.8)
     for q, i in enumerate(d.sample):
         c = _color(m, i)
         ax.plot(d.pos[:, q, 1], d.pos[:, q, 0], color=c, lw=1.2)
