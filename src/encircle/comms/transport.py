@@ -13,10 +13,19 @@ The agent's control code only sees what ``poll`` returns, so it is the same code
   backoff 0.1-2 s, re-subscribe), with the same impairment applied on reception.
 
 ``NeighbourTable`` keeps each neighbour's newest accepted state (by sequence number), its age, and its
-position extrapolated by its velocity for that age; a neighbour whose newest state is older than
-``max_age_s`` (0.25 s = 5 periods by default) is *not fresh*: it leaves consensus (the remaining weights
-are renormalized to the same in-degree, ``renormalize_weights``) and avoidance until a fresh state
-arrives. Every change (left / rejoined) is logged as an event.
+position extrapolated by its velocity for that age, but for at most ``max_age_s`` (a held or lost
+neighbour is not extrapolated away). Two horizons (docs/design.md §7):
+
+* a neighbour whose newest state is older than ``max_age_s`` (0.25 s = 5 periods by default) is *not
+  fresh*: it leaves consensus (the remaining weights are renormalized to the same in-degree,
+  ``renormalize_weights``) until a fresh state arrives;
+* it stays in *avoidance* while its newest state is younger than ``avoid_age_s`` (10 s by default): a late
+  or silent neighbour may still be flying where it was last heard. ``avoidance_inputs`` turns the view
+  into the avoidance filter's neighbour states: the bounded extrapolation, at rest after ``max_age_s``,
+  moved towards the receiver by ``v_max (age - max_age_s)`` (at most ``margin_max_m`` and half the
+  distance), so the same law keeps its distance from the worst place the neighbour may have reached.
+
+Every change (left / rejoined consensus, forgotten by avoidance) is logged as an event.
 """
 
 from __future__ import annotations
@@ -44,6 +53,7 @@ __all__ = [
     "NeighbourTable",
     "NeighbourView",
     "renormalize_weights",
+    "avoidance_inputs",
     "topic_matches",
 ]
 
@@ -379,8 +389,13 @@ class NeighbourView:
     pos: np.ndarray  # extrapolated by velocity for the age (NaN where never heard)
     vel: np.ndarray
     age: np.ndarray  # s (inf where never heard)
-    fresh: np.ndarray  # bool: age <= max_age
+    fresh: np.ndarray  # bool: age <= max_age (consensus)
     mode: np.ndarray | None = None  # (J,) int: the Mode in each neighbour's newest state (None: not known)
+    avoid: np.ndarray | None = None  # bool: age <= avoid_age (avoidance); None: the fresh ones
+
+    def __post_init__(self) -> None:
+        if self.avoid is None:
+            self.avoid = np.asarray(self.fresh, dtype=bool).copy()
 
     def select(self, ids: Sequence[int]) -> np.ndarray:
         """Row indices of ``ids`` in this view."""
@@ -399,6 +414,31 @@ def renormalize_weights(w: np.ndarray, fresh: np.ndarray) -> np.ndarray:
     return out
 
 
+def avoidance_inputs(
+    view: NeighbourView, own_pos, stale_s: float, v_max_mps: float, margin_max_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The neighbour states the avoidance filter (Eq. 5 and the other filters) sees: ``(rows, pos, vel)``
+    for every neighbour in ``view.avoid`` that was ever heard, ``rows`` its rows in the view.
+
+    A neighbour older than ``stale_s`` is taken at rest (its velocity is not known any more) at its
+    bounded extrapolation (``view.pos``), moved towards ``own_pos`` by
+    ``min(v_max_mps (age - stale_s), margin_max_m, |own_pos - pos| / 2)``: the law keeps its safety
+    distance from the nearest point the neighbour may have reached since (never past the receiver)."""
+    assert view.avoid is not None
+    rows = np.nonzero(view.avoid & np.isfinite(view.pos).all(axis=1))[0]
+    pos, vel = view.pos[rows].copy(), view.vel[rows].copy()
+    late = np.clip(view.age[rows] - stale_s, 0.0, None)
+    held = late > 0
+    if held.any():
+        vel[held] = 0.0
+        d = np.asarray(own_pos, float)[None] - pos[held]
+        dist = np.linalg.norm(d, axis=1)
+        shift = np.minimum(np.minimum(v_max_mps * late[held], margin_max_m), 0.5 * dist)
+        unit = np.divide(d, dist[:, None], out=np.zeros_like(d), where=dist[:, None] > 0)
+        pos[held] += unit * shift[:, None]
+    return rows, pos, vel
+
+
 @dataclass
 class _Entry:
     seq: int = -1
@@ -415,14 +455,26 @@ class NeighbourTable:
     ``update`` keeps a state only when it is newer than the one held: a later validity time (the
     sender's timestamp), or the same time with a higher sequence number. The sequence number is not the
     order: ``comms.validate.MessageValidator`` has already rejected replays, duplicates and implausible
-    sequence jumps, and a sender that restarts (sequence numbers from 0 again) is newer by its time at once. ``view(now)`` ages every entry against ``now`` (the time the control law is evaluated for),
-    extrapolates ``p + v * age`` and flags freshness; a change of freshness appends
-    ``(now, neighbour, "left" | "rejoined", age)`` to ``events`` (and calls ``on_event``).
+    sequence jumps, and a sender that restarts (sequence numbers from 0 again) is newer by its time at once.
+    ``view(now)`` ages every entry against ``now`` (the time the control law is evaluated for),
+    extrapolates ``p + v * min(age, max_age_s)`` and flags freshness (consensus, ``age <= max_age_s``) and
+    avoidance (``age <= avoid_age_s``, never shorter than ``max_age_s``); a change appends
+    ``(now, neighbour, "joined" | "left" | "rejoined" | "forgotten", age)`` to ``events`` (and calls
+    ``on_event``): "left" leaves consensus only, "forgotten" leaves avoidance too.
     """
 
-    def __init__(self, ids: Iterable[int], max_age_s: float = 0.25, on_event: Callable | None = None, extrapolate: bool = True):
+    def __init__(
+        self,
+        ids: Iterable[int],
+        max_age_s: float = 0.25,
+        on_event: Callable | None = None,
+        extrapolate: bool = True,
+        avoid_age_s: float = 10.0,
+    ):
         self.ids = np.array(sorted(int(i) for i in ids), dtype=np.intp)
         self.max_age_s = float(max_age_s)
+        self.avoid_age_s = max(float(avoid_age_s), self.max_age_s)
+        self._avoid: dict[int, bool] = {int(i): False for i in self.ids}
         self.on_event = on_event
         self.extrapolate = extrapolate
         self._e: dict[int, _Entry] = {int(i): _Entry() for i in self.ids}
@@ -463,8 +515,9 @@ class NeighbourTable:
             a = now - e.t_valid
             age[k], mode[k] = a, e.mode
             vel[k] = e.vel
-            pos[k] = e.pos + e.vel * a if self.extrapolate else e.pos
+            pos[k] = e.pos + e.vel * min(a, self.max_age_s) if self.extrapolate else e.pos
         fresh = age <= self.max_age_s + 1e-9
+        avoid = age <= self.avoid_age_s + 1e-9
         for k, j in enumerate(self.ids):
             j = int(j)
             f = bool(fresh[k])
@@ -475,8 +528,15 @@ class NeighbourTable:
                 else:
                     what = "left"
                     self._left.add(j)
-                ev = (float(now), j, what, float(age[k]))
-                self.events.append(ev)
-                if self.on_event is not None:
-                    self.on_event(*ev)
-        return NeighbourView(self.ids.copy(), pos, vel, age, fresh, mode)
+                self._emit(now, j, what, float(age[k]))
+            if bool(avoid[k]) != self._avoid[j]:
+                self._avoid[j] = bool(avoid[k])
+                if not avoid[k]:
+                    self._emit(now, j, "forgotten", float(age[k]))
+        return NeighbourView(self.ids.copy(), pos, vel, age, fresh, mode, avoid)
+
+    def _emit(self, now: float, j: int, what: str, age: float) -> None:
+        ev = (float(now), j, what, age)
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(*ev)

@@ -12,7 +12,8 @@ Every control period (20 Hz) it
 3. evaluates *the simulator's function* with M = 1: :func:`encircle.control.law.command_step` (nominal
    law → avoidance filter → caps and Eq. 36), its consensus edges the in-edges of ``Mission.edges`` with
    the received neighbour states (stale ones removed, the weights renormalized) and its avoidance every
-   fresh neighbour it receives; slots come from ``sim.slots.SlotBook`` on the scenario, so every agent
+   neighbour heard in the last ``avoid_keep_s`` (10 s; a late one at rest at its bounded extrapolation, moved
+   towards the agent by its possible travel since, ``comms.transport.avoidance_inputs``); slots come from ``sim.slots.SlotBook`` on the scenario, so every agent
    computes the same assignment (at t = 0 from the scenario's start positions);
 4. hands the command to the vehicle (:meth:`VehicleLink.send`; the simulated one advances one period).
    A vehicle that flies modes by itself (a flight controller) lands, returns and holds in its own modes
@@ -20,9 +21,12 @@ Every control period (20 Hz) it
    autopilot failsafe it reports stops the agent commanding (mode EMERGENCY, reason ``pilot_override`` /
    ``autopilot_failsafe``), never fought.
 
-Timing. *Free-running*: period k starts at wall time ``t0 + kT``; the state is stamped with that time; the
-agent waits ``gather_s`` (20 ms) for the neighbours' period-k states, then evaluates the law for
-``t0 + kT`` (a neighbour whose newest state is older is extrapolated by its velocity for its age).
+Timing. *Free-running*: period k starts at wall time ``t0 + kT``; the state is stamped with the time it is
+measured (that time, or later when the agent runs late); the agent waits ``gather_s`` (20 ms) for the
+neighbours' period-k states, then evaluates the law with the neighbours aged against that stamp (a
+neighbour whose newest state is older is extrapolated by its velocity for its age, at most ``stale_s``).
+A period that starts more than one period late is an overrun (counted, event ``overrun`` / ``caught_up``):
+the agent runs the missed periods back to back, without sleeping or gathering, until it is on time again.
 *Lockstep*: period k is evaluated only when every neighbour's period-k state (sequence number k) has
 arrived (a barrier keyed by sequence number; the state is re-sent every 0.2 s while waiting); with zero
 delay and loss this reproduces ``sim.runner.simulate`` (same functions, same numbers).
@@ -82,7 +86,7 @@ from encircle.comms.messages import (
     encode,
 )
 from encircle.comms.topics import ack_topic, command_topic, state_topic, status_topic, target_topic, vehicle_topic
-from encircle.comms.transport import NeighbourTable, NeighbourView, renormalize_weights
+from encircle.comms.transport import NeighbourTable, NeighbourView, avoidance_inputs, renormalize_weights
 from encircle.comms.validate import MessageValidator
 from encircle.config.scenario import ReconFollow, Scenario
 from encircle.control.law import (
@@ -122,7 +126,9 @@ class AgentOptions:
     swarm: str = "encircle"
     lockstep: bool = False
     origin: GeodeticOrigin = DEFAULT_ORIGIN
-    stale_s: float = 0.25  # a neighbour older than this leaves consensus and avoidance
+    stale_s: float = 0.25  # a neighbour older than this leaves consensus (and is extrapolated no further)
+    avoid_keep_s: float = 10.0  # ... and avoidance only when older than this (= land_after_s, docs/design.md §7)
+    avoid_margin_max_m: float = 1.0  # a late neighbour is moved towards the agent by v (age - stale_s), at most this
     extrapolate: bool = True
     hold_after_s: float = 0.5  # all neighbours and the ground station silent -> hold position
     land_after_s: float = 10.0  # ground station silent -> land
@@ -291,7 +297,9 @@ class Agent:
         sel = m.edges.recv == i
         self.in_src = m.edges.src[sel].astype(np.intp)
         self.in_w = m.edges.w[sel].astype(float)
-        self.table = NeighbourTable(self.nbrs, o.stale_s, on_event=self._nb_event, extrapolate=o.extrapolate)
+        self.table = NeighbourTable(
+            self.nbrs, o.stale_s, on_event=self._nb_event, extrapolate=o.extrapolate, avoid_age_s=o.avoid_keep_s
+        )
         self.barrier = LockstepBarrier(self.nbrs) if o.lockstep else None
         self.recon_ids = [int(j) for j in np.nonzero(~m.hunter)[0]]
         self.validator = MessageValidator(
@@ -332,6 +340,10 @@ class Agent:
         self.last_gs = -math.inf
         self._last_status = -math.inf
         self.overruns = 0
+        self.max_lag_s = 0.0
+        self._late_since: int | None = None
+        self._late_max = 0.0
+        self.t_meas = -math.inf
         self.resends = 0
         self.alive = True
         self.commanding = True  # False after a pilot override / autopilot failsafe: never fight it
@@ -770,7 +782,10 @@ class Agent:
         self.k = k
         T = self.T
         t = k * T
-        ts = self.clock() if self.opt.lockstep else self._start_time() + t
+        # stamped with the time of the measurement: an agent running late publishes where its vehicle is now,
+        # not a state that looks late (or stale) to its neighbours (free-running on time: the period's start)
+        ts = self.clock() if self.opt.lockstep else max(self._start_time() + t, self.clock())
+        self.t_meas = ts
         fix = self.link.own_state(ts)
         self._meas = (fix.pos, fix.vel)
         if self.link.flies_modes and not self._vehicle_fresh(ts, fix):
@@ -860,8 +875,11 @@ class Agent:
         mode, cmd = self.mode, None
         if mode != Mode.LANDED and not self._autopilot_flies():
             x, v_cap = self._law_inputs(mode, tstates, formation, view)
-            av = np.nonzero(view.fresh)[0]
-            nbrs = Neighbours(np.zeros(len(av), np.intp), view.pos[av], view.vel[av], view.ids[av], self._own_id)
+            # every neighbour heard within avoid_keep_s, not only the fresh ones: a late one must not drop out
+            cap = self.book.speed_cap()  # the neighbours fly under the phase's speed cap too
+            v_nb = self.scn.vehicle.max_speed_mps if cap is None else min(cap, self.scn.vehicle.max_speed_mps)
+            av, p_av, v_av = avoidance_inputs(view, self._meas[0], self.opt.stale_s, v_nb, self.opt.avoid_margin_max_m)
+            nbrs = Neighbours(np.zeros(len(av), np.intp), p_av, v_av, view.ids[av], self._own_id)
             cmd = command_step(self.law, x, v_cap, nbrs)
             if len(av):
                 self.log.max_age[k] = float(view.age[av].max())
@@ -971,8 +989,7 @@ class Agent:
             now = self.clock()
             if now < ref:
                 time.sleep(ref - now)
-            elif now > ref + T:
-                self.overruns += 1
+            self._note_lag(k, now - ref)
             self.process()
             self.begin_period(k)
             deadline = ref + o.gather_s
@@ -980,8 +997,25 @@ class Agent:
                 self.tr.wait(deadline - now)
                 self.process()
             self.process()
-            self.control(k, self.table.view(ref))
+            # the neighbours aged against the own measurement's time (late: now, not the period's nominal start)
+            self.control(k, self.table.view(self.t_meas))
             self.publish_status()
+
+    def _note_lag(self, k: int, lag: float) -> None:
+        """Free-running: a period that starts more than one period late is an overrun (counted); the agent
+        catches up by running the missed periods back to back (no sleep, no gather wait) with honest stamps.
+        The first overrun of an episode and the catch-up (periods, largest lag) are events and printed."""
+        if lag > self.T:
+            self.overruns += 1
+            self.max_lag_s = max(self.max_lag_s, lag)
+            if self._late_since is None:
+                self._late_since, self._late_max = k, lag
+                self._event("overrun", lag_s=round(lag, 3))
+                print(f"agent {self.i}: period {k} starts {lag:.2f} s late: catching up", flush=True)
+            self._late_max = max(self._late_max, lag)
+        elif self._late_since is not None:
+            self._event("caught_up", periods=k - self._late_since, max_lag_s=round(self._late_max, 3))
+            self._late_since = None
 
     def run_lockstep(self, stop=lambda: False) -> None:
         """Period k only after every neighbour's period-k state has arrived."""
@@ -1022,6 +1056,7 @@ class Agent:
             "neighbours": self.nbrs,
             "final_mode": self.mode.name,
             "overruns": self.overruns,
+            "max_lag_s": self.max_lag_s,
             "resends": self.resends,
             "deadlock": self.law.deadlock.counters() if self.law.deadlock is not None else None,
             "accepted": self.validator.accepted,
