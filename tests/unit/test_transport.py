@@ -184,8 +184,9 @@ def test_in_process_loss_and_delay_no_collision_encircles(tmp_path):
     m = compute_metrics(res)
     assert m["collisions"] == 0 and m["min_distance_m"] > scn.avoidance.Rs_m
     assert m["encirclement_time_s"] is not None
-    for a in run.agents:  # nothing older than 0.25 s entered the law
-        assert np.nanmax(a.log.max_age) <= 0.25 + 1e-9
+    for a in run.agents:  # older than 0.25 s: only in the avoidance (test_stale_neighbours.py), never forgotten
+        assert np.nanmax(a.log.max_age) <= a.opt.avoid_keep_s
+        assert not [e for e in a.events if e["event"] == "neighbour_forgotten"]
 
 
 def test_in_process_kill_flags_lost_and_will(tmp_path):
@@ -215,7 +216,7 @@ def test_in_process_outage_hold_then_resume(tmp_path):
         k0, k1 = int(round(hold[0] / T)), int(round(7.9 / T))
         drift = np.linalg.norm(a.log.pos[k0:k1, :2] - a.log.pos[k0, :2], axis=1)
         assert drift.max() < 0.6 and np.linalg.norm(a.log.vel[k1, :2]) < 0.25, (drift.max(), a.log.vel[k1])  # holding
-        assert np.nanmax(a.log.max_age) <= 0.25 + 1e-9
+        assert np.nanmax(a.log.max_age) <= a.opt.avoid_keep_s  # the silent neighbours stayed in the avoidance
     assert in_process_result(run).collisions_rs == 0
 
 

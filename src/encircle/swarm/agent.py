@@ -12,8 +12,8 @@ Every control period (20 Hz) it
 3. evaluates *the simulator's function* with M = 1: :func:`encircle.control.law.command_step` (nominal
    law → avoidance filter → caps and Eq. 36), its consensus edges the in-edges of ``Mission.edges`` with
    the received neighbour states (stale ones removed, the weights renormalized) and its avoidance every
-   neighbour heard in the last ``avoid_keep_s`` (10 s; a late one at rest at its bounded extrapolation, moved
-   towards the agent by its possible travel since, ``comms.transport.avoidance_inputs``); slots come from ``sim.slots.SlotBook`` on the scenario, so every agent
+   neighbour heard in the last ``avoid_keep_s`` (10 s; a late one at rest at its bounded extrapolation,
+   ``comms.transport.avoidance_inputs``); slots come from ``sim.slots.SlotBook`` on the scenario, so every agent
    computes the same assignment (at t = 0 from the scenario's start positions);
 4. hands the command to the vehicle (:meth:`VehicleLink.send`; the simulated one advances one period).
    A vehicle that flies modes by itself (a flight controller) lands, returns and holds in its own modes
@@ -128,7 +128,7 @@ class AgentOptions:
     origin: GeodeticOrigin = DEFAULT_ORIGIN
     stale_s: float = 0.25  # a neighbour older than this leaves consensus (and is extrapolated no further)
     avoid_keep_s: float = 10.0  # ... and avoidance only when older than this (= land_after_s, docs/design.md §7)
-    avoid_margin_max_m: float = 1.0  # a late neighbour is moved towards the agent by v (age - stale_s), at most this
+    avoid_margin_max_m: float = 0.0  # > 0: a late neighbour is moved towards the agent by v (age - stale_s), at most this
     extrapolate: bool = True
     hold_after_s: float = 0.5  # all neighbours and the ground station silent -> hold position
     land_after_s: float = 10.0  # ground station silent -> land
