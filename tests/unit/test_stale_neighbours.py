@@ -104,3 +104,31 @@ def test_agent_avoids_a_late_neighbour_with_the_same_law(scn):
     assert acc_with[1] < acc_without[1] - 1.0  # pushed west, away from the late neighbour
     a.control(0, view)  # the agent's own period uses it too
     np.testing.assert_allclose(a.log.cmd[0], acc_with)
+
+
+def test_late_agent_stamps_honestly_and_catches_up(scn):
+    """Free-running, started 1 s late: the state is stamped with the time it was measured (not the period's
+    nominal time, which would look 1 s old to the neighbours), the overrun is counted and logged, and the
+    agent runs the missed periods back to back until it is on time again."""
+    import time
+
+    from encircle.comms.messages import decode
+    from encircle.comms.topics import state_topic
+
+    bus = InProcessBus(clock=time.time)
+    a = Agent(scn, 0, bus.endpoint("h1"))
+    ear = bus.endpoint("ear")
+    ear.subscribe(state_topic(a.opt.swarm, 0))
+    t0 = time.time() - 1.0
+    a.start(t0)
+    a.run_free()
+    got = [(t_rx, decode(p)) for t_rx, _, p in ear.poll()]
+    assert len(got) == a.K
+    lag = np.array([t_rx - m.timestamp for t_rx, m in got])
+    assert lag.max() < 0.1, lag.max()  # every state is as old as its delivery, never ~1 s
+    late = np.array([m.timestamp - (t0 + m.seq * a.T) for _, m in got])
+    assert late[0] > 0.9 and late[-1] < a.T  # the first measured 1 s after its nominal time; on time at the end
+    ev = [e for e in a.events if e["event"] in ("overrun", "caught_up")]
+    assert [e["event"] for e in ev] == ["overrun", "caught_up"], ev
+    assert 15 <= ev[1]["periods"] < a.K and ev[1]["max_lag_s"] >= 0.9 and a.overruns == ev[1]["periods"]
+    assert a.summary()["max_lag_s"] >= 0.9
