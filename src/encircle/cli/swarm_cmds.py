@@ -73,7 +73,7 @@ def agent_cmd(
     land_after: float = typer.Option(10.0, help="failsafe: ground station silent this long -> land (s)"),
     geofence_radius: float = typer.Option(500.0, help="failsafe: horizontal radius about the origin (m)"),
     geofence_alt: float = typer.Option(60.0, help="failsafe: maximum altitude (m)"),
-    stale: float = typer.Option(0.25, help="a neighbour older than this leaves consensus/avoidance (s)"),
+    stale: float = typer.Option(0.25, help="a neighbour older than this leaves consensus (s); it stays in avoidance 10 s"),
     vehicle: str = typer.Option(
         "sim",
         "--vehicle",
