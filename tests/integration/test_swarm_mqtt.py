@@ -104,7 +104,8 @@ def test_loss_and_delay(tmp_path):
     assert m["collisions"] == 0 and m["min_distance_m"] > scn.avoidance.Rs_m
     assert m["encirclement_time_s"] is not None
     for s in agent_logs(out).values():
-        assert s["max_used_age_s"] <= 0.25 + 1e-9
+        assert s["max_used_age_s"] <= s["options"]["avoid_keep_s"]
+        assert not [e for e in s["events"] if e["event"] == "neighbour_forgotten"]
     print(f"\n20% loss + 100 ms delay: encirclement {m['encirclement_time_s']} s, min distance {m['min_distance_m']:.3f} m")
 
 
@@ -131,7 +132,7 @@ def test_agent_killed(tmp_path):
 def test_broker_outage(tmp_path):
     """Broker stopped at 5 s, started again at 8 s. While down the agents hold position; then everyone
     publishes and receives again within 5.5 s of the stop; stale replays injected after the restart are
-    rejected and nothing older than 0.25 s ever enters the law."""
+    rejected; the silent neighbours stay in the avoidance (at most ``avoid_keep_s`` old), never forgotten."""
     from encircle.comms.mqtt_client import MqttClient
 
     scn = scenario(12.0)
@@ -168,7 +169,8 @@ def test_broker_outage(tmp_path):
         after = (k * T > t_stop + 0.3) & (z[i]["n_fresh"] > 0)
         recv_again[i] = float(k[after][0] * T)
         assert recv_again[i] - t_stop <= 5.5
-        assert s["max_used_age_s"] <= 0.25 + 1e-9
+        assert s["max_used_age_s"] <= s["options"]["avoid_keep_s"]
+        assert not [e for e in s["events"] if e["event"] == "neighbour_forgotten"]
         if i != 0:
             assert s["rejected"].get("stale", 0) + s["rejected"].get("replay", 0) >= injected["n"] * 0.9
     _, recs = read_record(out / "swarm" / "record.encrec")
