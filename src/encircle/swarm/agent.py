@@ -1004,17 +1004,22 @@ class Agent:
     def _note_lag(self, k: int, lag: float) -> None:
         """Free-running: a period that starts more than one period late is an overrun (counted); the agent
         catches up by running the missed periods back to back (no sleep, no gather wait) with honest stamps.
-        The first overrun of an episode and the catch-up (periods, largest lag) are events and printed."""
+        The first overrun of an episode and the catch-up (periods, largest lag) are events; a catch-up from
+        more than ``stale_s`` behind is printed too."""
         if lag > self.T:
             self.overruns += 1
             self.max_lag_s = max(self.max_lag_s, lag)
             if self._late_since is None:
                 self._late_since, self._late_max = k, lag
                 self._event("overrun", lag_s=round(lag, 3))
-                print(f"agent {self.i}: period {k} starts {lag:.2f} s late: catching up", flush=True)
             self._late_max = max(self._late_max, lag)
         elif self._late_since is not None:
             self._event("caught_up", periods=k - self._late_since, max_lag_s=round(self._late_max, 3))
+            if self._late_max > self.opt.stale_s:  # long enough for the neighbours to see it late
+                print(
+                    f"agent {self.i}: {self._late_max:.2f} s behind the clock, caught up in {k - self._late_since} periods",
+                    flush=True,
+                )
             self._late_since = None
 
     def run_lockstep(self, stop=lambda: False) -> None:
