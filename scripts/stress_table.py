@@ -53,6 +53,7 @@ def aggregate(per_scenario: dict[str, list[dict]], arms: list[str]) -> dict[str,
         enc = [r["encirclement_time_s"] for _, r in rows if r["encirclement_time_s"] is not None]
         inter = [r["interventions"] for _, r in rows if r.get("interventions") is not None]
         out[arm] = {
+            "scenarios": len({s for s, _ in rows}),
             "trials": len(rows),
             "min_distance_m": min(dists) if dists else None,
             "below_rs": sum(int(r["collisions"]) for _, r in rows),
@@ -74,7 +75,7 @@ def summary_table(agg: dict[str, dict], n_scen: int, trials: int) -> list[str]:
     ]
     for arm, a in agg.items():
         lines.append(
-            f"| {arm} | {_fmt(a['min_distance_m'])} | {a['below_rs']} | {len(a['scenarios_below_rs'])}/{n_scen} | "
+            f"| {arm} | {_fmt(a['min_distance_m'])} | {a['below_rs']} | {len(a['scenarios_below_rs'])}/{a['scenarios']} | "
             f"{a['contacts']} | {a['encircled']}/{a['trials']} | {_fmt(a['encirclement_s_mean'], '.1f')} | "
             f"{'—' if a['interventions'] is None else a['interventions']} | {a['deadlock_events']} |"
         )
@@ -119,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results/stress"), help="output folder")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="PATH=VALUE override for every trial")
     ap.add_argument("--readme", action="store_true", help="put the summary table into README.md")
+    ap.add_argument("--no-run", action="store_true", help="run nothing: make the tables from the --also folders only")
     ap.add_argument(
         "--also",
         type=Path,
@@ -142,10 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     if not names:
         print(f"no built-in stress scenario matches {args.scenarios!r}", file=sys.stderr)
         return 2
-    arms = [arm_label(m, s) for s in (safety or [None]) for m in methods]
-    per_scenario: dict[str, list[dict]] = {}
+    arms = [] if args.no_run else [arm_label(m, s) for s in (safety or [None]) for m in methods]
+    per_scenario: dict[str, list[dict]] = {name: [] for name in names}
     t0, c0 = time.time(), _cpu()
-    for i, name in enumerate(names):
+    for i, name in enumerate([] if args.no_run else names):
         t1 = time.time()
         res = compare(name, methods, args.trials, args.out / name, workers=args.workers, overrides=overrides, safety=safety)
         per_scenario[name] = res["rows"]
@@ -153,11 +155,16 @@ def main(argv: list[str] | None = None) -> int:
         worst = ", ".join(f"{a}: {agg[a]['below_rs']}" for a in arms)
         print(f"[{i + 1}/{len(names)}] {name}: {time.time() - t1:.0f} s; pair-periods < Rs {worst}", flush=True)
     for folder in args.also:
+        before, new_arms = set(arms), []
         for name in names:
-            earlier = read_rows(folder / name / "trials.csv")
-            per_scenario[name] = [r for r in earlier if r["arm"] not in arms] + per_scenario[name]
-            arms_earlier = [r["arm"] for r in earlier if r["arm"] not in arms]
-            arms = list(dict.fromkeys(arms_earlier)) + arms
+            if not (folder / name / "trials.csv").exists():
+                print(f"{folder}: no trials of {name} (a run stopped early?)", file=sys.stderr)
+                continue
+            earlier = [r for r in read_rows(folder / name / "trials.csv") if r["arm"] not in before]
+            per_scenario[name] = earlier + per_scenario[name]
+            new_arms += [r["arm"] for r in earlier]
+        arms = arms + [a for a in dict.fromkeys(new_arms) if a not in arms]
+    arms = name_defaults(per_scenario, arms)
     agg = aggregate(per_scenario, arms)
     wall, cpu = time.time() - t0, _cpu() - c0
     load = os.getloadavg()
@@ -170,9 +177,11 @@ def main(argv: list[str] | None = None) -> int:
         + "".join(f"; with the arms of an earlier run, {f}" for f in args.also)
         + "."
     )
+    if args.no_run:
+        note = " ".join(_run_note(f) for f in args.also)
     table = summary_table(agg, len(names), args.trials)
     md = [
-        f"# Stress scenarios: {args.trials} paired trials per scenario and arm",
+        "# Stress scenarios: paired trials per scenario and arm",
         "",
         note,
         "",
@@ -189,6 +198,25 @@ def main(argv: list[str] | None = None) -> int:
         update_readme(table, note)
         print("updated README.md")
     return 0
+
+
+def name_defaults(per_scenario: dict[str, list[dict]], arms: list[str]) -> list[str]:
+    """An arm run without ``--safety`` flew the scenario's own option: name it ``method / OPTION (default)``."""
+    from encircle.config.scenario import load_scenario
+
+    rename = {}
+    for name, rows in per_scenario.items():
+        option = load_scenario(name).avoidance.safety
+        for r in rows:
+            if not r["safety"]:
+                r["arm"] = rename.setdefault(r["arm"], f"{r['method']} / {option} (default)")
+    return [rename.get(a, a) for a in arms]
+
+
+def _run_note(folder: Path) -> str:
+    """What an earlier run said about itself (the third line of its ``stress_table.md``)."""
+    lines = (folder / "stress_table.md").read_text().splitlines()
+    return lines[2] if len(lines) > 2 else f"(from {folder})"
 
 
 def read_rows(path: Path) -> list[dict]:
