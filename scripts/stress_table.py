@@ -155,12 +155,13 @@ def main(argv: list[str] | None = None) -> int:
         worst = ", ".join(f"{a}: {agg[a]['below_rs']}" for a in arms)
         print(f"[{i + 1}/{len(names)}] {name}: {time.time() - t1:.0f} s; pair-periods < Rs {worst}", flush=True)
     for folder in args.also:
-        before, new_arms = set(arms), []
+        new_arms = []
         for name in names:
             if not (folder / name / "trials.csv").exists():
                 print(f"{folder}: no trials of {name} (a run stopped early?)", file=sys.stderr)
                 continue
-            earlier = [r for r in read_rows(folder / name / "trials.csv") if r["arm"] not in before]
+            present = {r["arm"] for r in per_scenario[name]}  # an arm's trials of a scenario come from one run
+            earlier = [r for r in read_rows(folder / name / "trials.csv") if r["arm"] not in present]
             per_scenario[name] = earlier + per_scenario[name]
             new_arms += [r["arm"] for r in earlier]
         arms = arms + [a for a in dict.fromkeys(new_arms) if a not in arms]
@@ -215,8 +216,9 @@ def name_defaults(per_scenario: dict[str, list[dict]], arms: list[str]) -> list[
 
 def _run_note(folder: Path) -> str:
     """What an earlier run said about itself (the third line of its ``stress_table.md``)."""
-    lines = (folder / "stress_table.md").read_text().splitlines()
-    return lines[2] if len(lines) > 2 else f"(from {folder})"
+    path = folder / "stress_table.md"
+    lines = path.read_text().splitlines() if path.exists() else []
+    return lines[2] if len(lines) > 2 else f"(the scenarios {folder} holds; that run was stopped before its tables.)"
 
 
 def read_rows(path: Path) -> list[dict]:
