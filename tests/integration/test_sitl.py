@@ -296,3 +296,23 @@ def test_ground_station_shows_each_autopilot(flown):
     assert not rows["h3"]["commanding"]  # the pilot has it
     alarms = [a for a in ground["alarms"] if a["kind"] == "vehicle_not_commanded"]
     assert {a["agent"] for a in alarms} >= {"h3", "h4"}, alarms
+
+
+def test_true_state_metrics_next_to_the_reported_ones(flown):
+    """metrics.json has a second block of the same metrics from SITL's true states (SIM_STATE), consistent
+    with the reported-state block, and no pair below Rs in it either. Tolerance: the autopilot's EKF position
+    vs the simulator's truth differ by its GPS noise and lag (SITL's GPS: ≈ 0.1-0.3 m) plus up to one 10 Hz
+    SIM_STATE period extrapolated by velocity, per vehicle: 1 m on a pair distance is several times that."""
+    m, scn = flown["metrics"], flown["scn"]
+    assert m["vehicle_model"] == "ardupilot-sitl"
+    tr = m["true_state"]
+    assert tr is not None and tr["source"].startswith("SITL SIM_STATE")
+    assert tr["periods_true"] >= 0.9 * 4 * DURATION / 0.05, tr  # four SITLs alive the whole mission
+    print(
+        f"min distance reported {m['min_distance_m']:.3f} m, true {tr['min_distance_m']:.3f} m; "
+        f"max tracking error reported {m['max_tracking_error_m']:.2f} m, true {tr['max_tracking_error_m']:.2f} m; "
+        f"encirclement reported {m['encirclement_time_s']}, true {tr['encirclement_time_s']}"
+    )
+    assert abs(tr["min_distance_m"] - m["min_distance_m"]) < 1.0, (tr, m["min_distance_m"])
+    _require_real_time(flown, agents=range(5))
+    assert tr["min_distance_m"] >= scn.avoidance.Rs_m and tr["collisions"] == 0, tr

@@ -82,6 +82,9 @@ STREAMS = {
     "GLOBAL_POSITION_INT": (33, 25.0),
     "EXTENDED_SYS_STATE": (245, 2.0),
     "EKF_STATUS_REPORT": (193, 2.0),
+    # SITL only (a real autopilot refuses it): the simulator's true position, velocity, attitude, for the
+    # true-state metrics next to the reported-state ones; ArduPilot sends SIMSTATE (164) with it
+    "SIM_STATE": (108, 10.0),
 }
 
 #: ArduCopter flight modes (custom_mode)
@@ -300,6 +303,7 @@ class MavlinkLink:
         self._pos: _Sample | None = None
         self._euler = np.zeros(3)
         self._att_log: list[tuple[float, float, float, float]] = []  # (t_boot, roll, pitch, yaw)
+        self._sim: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # SIM_STATE: (agent clock, pos, vel, euler)
         self._offset = math.inf  # agent clock − autopilot boot clock: the smallest in the last offset_window_s
         self._offsets: deque[tuple[float, float]] = deque()
         self.offset_window_s = 1.0  # a window, not all time: the autopilot's clock may drift (SITL under load runs slow)
@@ -507,6 +511,18 @@ class MavlinkLink:
         elif t == "ATTITUDE":
             self._euler = np.array([msg.roll, msg.pitch, msg.yaw])
             self._att_log.append((msg.time_boot_ms * 1e-3, msg.roll, msg.pitch, msg.yaw))
+        elif t == "SIM_STATE":  # the simulator's truth (SITL): lat/lon degE7 (lat_int/lon_int), alt AMSL m, NED m/s
+            lat = msg.lat_int if getattr(msg, "lat_int", 0) else msg.lat
+            lon = msg.lon_int if getattr(msg, "lon_int", 0) else msg.lon
+            ned = geodetic_to_ned(np.array([lat * 1e-7, lon * 1e-7, msg.alt]), self.origin)
+            sim = (
+                now,
+                np.asarray(ned, float).reshape(3),
+                np.array([msg.vn, msg.ve, msg.vd], float),
+                np.array([msg.roll, msg.pitch, msg.yaw]),
+            )
+            with self._lock:
+                self._sim = sim
         elif t == "EKF_STATUS_REPORT":
             self.ekf_flags = int(msg.flags)
         elif t == "GPS_RAW_INT":
@@ -765,6 +781,17 @@ class MavlinkLink:
         now = self.clock()
         p, v, _ = self._state_at(now)
         return OwnFix(now, p, v, self._euler.copy())
+
+    def sim_state(self, now: float) -> OwnFix | None:
+        """The simulator's true state (SITL's SIM_STATE) at ``now`` (extrapolated from its receipt by its velocity,
+        at most ``max_extrapolate_s``); None when the autopilot sends none (a real flight controller) or the last is
+        older than that."""
+        with self._lock:
+            s = self._sim
+        if s is None or now - s[0] > self.max_extrapolate_s:  # none, or stale (link cut, SITL gone): no truth
+            return None
+        dt = max(0.0, now - s[0])
+        return OwnFix(now, s[1] + s[2] * dt, s[2].copy(), s[3].copy())
 
     def send(self, cmd: Command, now: float) -> None:
         if not self.commanding or self._taken_over:

@@ -56,10 +56,12 @@ def _recorded_states(recs, m, K: int, origin: GeodeticOrigin) -> tuple[np.ndarra
 
 
 def _merge_agent_logs(
-    agent_logs: str | Path, K: int, log: SimLog, have: np.ndarray, ctl: np.ndarray
+    agent_logs: str | Path, K: int, log: SimLog, have: np.ndarray, ctl: np.ndarray, true_state: bool = False
 ) -> tuple[list[int], np.ndarray]:
     """Overwrite the rows each agent computed with its own log (true state, attitude, command, control
-    time); returns the agents whose logs were used and the largest attitude step among them."""
+    time); returns the agents whose logs were used and the largest attitude step among them. With
+    ``true_state`` the states are the simulator's truth the agent logged beside the reported ones (``sim_*``:
+    SITL's SIM_STATE); an agent or period without one keeps the recorded (reported) state."""
     used, max_att = [], np.zeros(2)
     for i in range(have.shape[1]):
         p = Path(agent_logs) / f"agent-{i}.npz"
@@ -69,7 +71,12 @@ def _merge_agent_logs(
         kd = int(min(int(z["k_done"]), K))
         done = np.zeros(K, bool)
         done[:kd] = z["wall"][:kd] > 0
-        log.pos[done, i], log.vel[done, i], log.euler[done, i] = z["pos"][:K][done], z["vel"][:K][done], z["euler"][:K][done]
+        key = ("sim_pos", "sim_vel", "sim_euler") if true_state else ("pos", "vel", "euler")
+        if true_state:
+            if "sim_pos" not in z:
+                continue
+            done &= np.isfinite(z["sim_pos"][:K]).all(axis=1)
+        log.pos[done, i], log.vel[done, i], log.euler[done, i] = (z[k][:K][done] for k in key)
         log.cmd[done, i], log.limited[done, i], ctl[done, i] = z["cmd"][:K][done], z["limited"][:K][done], z["ctl_time"][:K][done]
         have[done, i] = True
         max_att = np.maximum(max_att, z["max_attitude_step"])
@@ -119,9 +126,10 @@ def _slots_and_distances(log: SimLog, m, alive: np.ndarray) -> tuple[float, tupl
     return min_d, min_pair, n_rs, n_contact
 
 
-def build_result(record: str | Path, agent_logs: str | Path | None = None, scenario=None) -> SimResult:
+def build_result(record: str | Path, agent_logs: str | Path | None = None, scenario=None, true_state: bool = False) -> SimResult:
     """A recording (+ optional agent logs) -> ``SimResult`` (see the module docstring). ``scenario``: use
-    this validated scenario instead of the one stored in the recording (the launcher passes its own)."""
+    this validated scenario instead of the one stored in the recording (the launcher passes its own).
+    ``true_state``: the agents' logged simulator truth (SITL) instead of their reported states."""
     header, recs = read_record(record)
     scn = scenario if scenario is not None else load_scenario_dict(header["scenario"], str(record))
     m = build_mission(scn)
@@ -152,7 +160,9 @@ def build_result(record: str | Path, agent_logs: str | Path | None = None, scena
         limited=np.zeros((K, N), np.int8),
     )
     ctl = np.full((K, N), np.nan)
-    logs_used, max_att = _merge_agent_logs(agent_logs, K, log, have, ctl) if agent_logs is not None else ([], np.zeros(2))
+    logs_used, max_att = (
+        _merge_agent_logs(agent_logs, K, log, have, ctl, true_state) if agent_logs is not None else ([], np.zeros(2))
+    )
     last = _fill_rows(log, have, m.start_pos)
     alive = np.arange(K)[:, None] <= last[None, :]
     min_d, min_pair, n_rs, n_contact = _slots_and_distances(log, m, alive)

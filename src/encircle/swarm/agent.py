@@ -215,6 +215,10 @@ class AgentLog:
     ctl_time: np.ndarray
     wall: np.ndarray  # wall/bus clock at the control evaluation
     max_attitude_step: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: the simulator's true state (SITL's SIM_STATE; NaN without one) next to the reported one above
+    sim_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sim_vel: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sim_euler: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @staticmethod
     def empty(K: int) -> AgentLog:
@@ -232,6 +236,9 @@ class AgentLog:
             max_age=np.full(K, np.nan),
             ctl_time=np.zeros(K),
             wall=np.zeros(K),
+            sim_pos=np.full(n3, np.nan),
+            sim_vel=np.full(n3, np.nan),
+            sim_euler=np.full(n3, np.nan),
         )
 
 
@@ -961,6 +968,9 @@ class Agent:
         L.cmd[k] = 0.0 if cmd is None else cmd.setpoint.accel[0]
         L.limited[k] = 0 if cmd is None else int(cmd.limited[0])
         L.mode[k], L.n_fresh[k], L.ctl_time[k], L.wall[k] = int(mode), n_fresh, ctl, now
+        sim = getattr(self.link, "sim_state", None)
+        if sim is not None and (f := sim(s.t)) is not None:  # SITL: the simulator's truth at the same instant
+            L.sim_pos[k], L.sim_vel[k], L.sim_euler[k] = f.pos, f.vel, f.euler
 
     def _all_positions(self, view: NeighbourView, p: np.ndarray) -> np.ndarray:
         pos = self.m.start_pos.copy()
@@ -1098,6 +1108,7 @@ class Agent:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         L = self.log
+        sim: dict = {"sim_pos": L.sim_pos, "sim_vel": L.sim_vel, "sim_euler": L.sim_euler} if np.isfinite(L.sim_pos).any() else {}
         np.savez(
             folder / f"agent-{self.i}.npz",
             t=L.t,
@@ -1114,6 +1125,7 @@ class Agent:
             max_attitude_step=L.max_attitude_step,
             k_done=np.array(self.k + 1),
             **self._target_arrays(),
+            **sim,
         )
         if hasattr(self.link, "log_arrays"):  # a flight controller: set-points sent, ATTITUDE received
             np.savez(folder / f"agent-{self.i}-vehicle.npz", **self.link.log_arrays())

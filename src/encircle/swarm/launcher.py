@@ -600,6 +600,11 @@ class _SwarmSession:
             if result["completed_as_planned"]:
                 result.update(exit_code=1, completed_as_planned=False)
         metrics["swarm"].update(swarm)
+        if self.sitl is not None and self.error is None:  # where SITL exposes its truth: the same metrics from it
+            from encircle.swarm.replay import true_state_metrics
+
+            metrics["true_state"] = true_state_metrics(self.record, self.logs, cfg.scenario)
+            metrics["vehicle_model"] = cfg.vehicle  # flown by ArduCopter SITL, not the scenario's model (terminal header)
         if metrics.get("deadlock", {}).get("enabled"):  # each agent counted its own firings (control/deadlock.py)
             per = [a.get("deadlock") or {} for a in metrics["swarm"]["agents"].values()]
             metrics["deadlock"].update(

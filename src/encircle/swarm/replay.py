@@ -38,6 +38,42 @@ def replay(
     return metrics
 
 
+TRUE_STATE_KEYS = (
+    "min_distance_m",
+    "min_distance_pair",
+    "collisions",
+    "contacts",
+    "encirclement_time_s",
+    "max_tracking_error_m",
+    "mean_tracking_error_m",
+    "final_max_tracking_error_m",
+    "max_roll_deg",
+    "max_pitch_deg",
+)
+
+
+def true_state_metrics(record: str | Path, agent_logs: str | Path, scenario=None) -> dict | None:
+    """The same metrics as ``compute_metrics`` (distances, tracking, encirclement, attitude) from the simulator's
+    true states the agents logged (SITL's SIM_STATE) instead of the autopilots' reported ones; None when no
+    agent logged one. ``periods_true`` / ``periods``: how many agent-periods had the truth (the others keep
+    the reported state)."""
+    from encircle.experiments.metrics import compute_metrics
+
+    have = [p for p in sorted(Path(agent_logs).glob("agent-*.npz")) if "sim_pos" in np.load(p)]
+    if not have:
+        return None
+    res = build_result(record, agent_logs, scenario, true_state=True)
+    full = compute_metrics(res)
+    out = {k: full[k] for k in TRUE_STATE_KEYS}
+    n_true = sum(int(np.isfinite(np.load(p)["sim_pos"]).all(axis=1).sum()) for p in have)
+    out.update(
+        source="SITL SIM_STATE (the simulator's true state)",
+        periods_true=n_true,
+        periods=int(res.log.pos.shape[0] * res.mission.n),
+    )
+    return out
+
+
 def swarm_metrics(res: SimResult, record: str | Path | None = None) -> dict:
     """What the distributed run adds to metrics.json: lost agents, survivors' encirclement, GS events."""
     from encircle.experiments.metrics import encirclement_time
