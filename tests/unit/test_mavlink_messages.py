@@ -30,7 +30,7 @@ from encircle.flight.mavlink import (
     px4_custom_mode,
     quaternion_to_euler,
 )
-from encircle.geodesy import DEFAULT_ORIGIN, geodetic_to_ned
+from encircle.geodesy import DEFAULT_ORIGIN, geodetic_to_ned, ned_to_geodetic
 
 G = 9.80665
 
@@ -190,6 +190,49 @@ def test_own_state_uses_the_mqtt_geodesy_and_compensates_latency():
     np.testing.assert_allclose(fix.pos, p + [0.2, 0, 0], atol=0.02)
     assert link.state_age(1010.2) == pytest.approx(0.2)
     assert np.allclose(link.own_state(1020.0).pos, p + [link.max_extrapolate_s, 0, 0], atol=0.02)  # capped
+
+
+def test_sim_state_is_the_simulators_truth_in_ned():
+    """SITL's SIM_STATE (lat_int/lon_int degE7, alt AMSL m, NED velocity) -> NED about the origin, extrapolated
+    by its velocity from its receipt; none before one arrives or once it is older than max_extrapolate_s."""
+    now = [500.0]
+    link = ArduPilotLink("tcp:127.0.0.1:1", DEFAULT_ORIGIN, clock=lambda: now[0])
+    assert link.sim_state(500.0) is None  # a real flight controller sends none
+    p = np.array([12.0, -7.0, -9.0])
+    lla = ned_to_geodetic(p[None], DEFAULT_ORIGIN)[0]
+    w = _Wire()
+    w.tx.srcComponent = 1  # the autopilot
+    q = euler_to_quaternion(0.1, -0.2, 0.3)
+    w.tx.sim_state_send(
+        *q,
+        0.1,
+        -0.2,
+        0.3,
+        0,
+        0,
+        -9.8,
+        0,
+        0,
+        0,
+        lla[0] * 1e7,
+        lla[1] * 1e7,
+        lla[2],
+        0,
+        0,
+        2.0,
+        0.0,
+        -1.0,
+        round(lla[0] * 1e7),
+        round(lla[1] * 1e7),
+    )
+    (m,) = w.decode()
+    link._on_message(m)
+    f = link.sim_state(500.1)
+    assert f is not None
+    np.testing.assert_allclose(f.pos, p + 0.1 * np.array([2.0, 0.0, -1.0]), atol=0.02)  # degE7 ~ 1 cm
+    np.testing.assert_allclose(f.vel, [2.0, 0.0, -1.0])
+    np.testing.assert_allclose(f.euler, [0.1, -0.2, 0.3], atol=1e-6)
+    assert link.sim_state(500.0 + link.max_extrapolate_s + 0.01) is None  # stale: no truth
 
 
 def test_vehicle_status_message_round_trip_topic_and_validation():
