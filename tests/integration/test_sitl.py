@@ -308,11 +308,10 @@ def test_true_state_metrics_next_to_the_reported_ones(flown):
     tr = m["true_state"]
     assert tr is not None and tr["source"].startswith("SITL SIM_STATE")
     assert tr["periods_true"] >= 0.9 * 4 * DURATION / 0.05, tr  # four SITLs alive the whole mission
-    print(
-        f"min distance reported {m['min_distance_m']:.3f} m, true {tr['min_distance_m']:.3f} m; "
-        f"max tracking error reported {m['max_tracking_error_m']:.2f} m, true {tr['max_tracking_error_m']:.2f} m; "
-        f"encirclement reported {m['encirclement_time_s']}, true {tr['encirclement_time_s']}"
-    )
+    keys = ("min_distance_m", "min_distance_pair", "encirclement_time_s", "final_max_tracking_error_m")
+    print("reported:", {k: m[k] for k in keys}, "true:", {k: tr[k] for k in keys}, f"{tr['periods_true']}/{tr['periods']}")
+    fin = m["final_max_tracking_error_m"], tr["final_max_tracking_error_m"]
+    assert None in fin or abs(fin[0] - fin[1]) < 1.0, fin  # the same formation seen through EKF and truth
     assert abs(tr["min_distance_m"] - m["min_distance_m"]) < 1.0, (tr, m["min_distance_m"])
     _require_real_time(flown, agents=range(5))
     assert tr["min_distance_m"] >= scn.avoidance.Rs_m and tr["collisions"] == 0, tr
