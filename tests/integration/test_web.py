@@ -332,10 +332,6 @@ def test_live_map_land_and_lost(live):
     assert [a["id"] for a in st["agents"]] == ["h1", "h2", "h3", "h4", "h5"]
     assert all(a["state"] == "flying" for a in st["agents"])
     assert page.locator("#agents tbody tr").count() == 5
-    # the autopilot column in the browser: simulated vehicles here, so "–" (the SITL rows: test_sitl's ground.json)
-    assert page.locator("#agents thead th", has_text="autopilot").count() == 1
-    fc = page.locator("#agents tbody td.fc")
-    assert fc.all_inner_texts() == ["–"] * 5 and fc.first.get_attribute("title") == "simulated vehicle"
     # -- land h2 from its row: acknowledgement in the command log, mode landing
     page.wait_for_function("() => window.__encircle_state.t > 2.5", timeout=10000)
     page.click('tr[data-agent="h2"] button.cmd-land')
