@@ -451,6 +451,10 @@ def test_replay_slider_moves_agents_to_recorded_positions(live, browser):
             # the slider shows that time too
             assert abs(float(page.locator("#slider").input_value()) - st["t"]) < 0.051
         assert checked >= 12
+        # the autopilot column in the browser: simulated vehicles here, so "–" (the SITL rows: test_sitl's ground.json)
+        assert page.locator("#agents thead th", has_text="autopilot").count() == 1
+        fc = page.locator("#agents tbody td.fc")
+        assert fc.all_inner_texts() == ["–"] * 5 and fc.first.get_attribute("title") == "simulated vehicle"
         st = _seek(page, 13.5)  # after the kill: h4 is lost in the replay too, h2 landing
         modes = {a["id"]: a["state"] for a in st["agents"]}
         assert modes["h4"] == "lost" and modes["h2"] in ("landing", "landed"), modes
