@@ -72,7 +72,7 @@ def test_swarm_equals_edges_and_meets_every_row(seed):
     """Contract: with a perfect transport ``swarm`` and ``edges`` give the same commands; the commands meet
     every row of every pair within range; an agent whose nominal meets its rows keeps it exactly."""
     rng = np.random.default_rng(seed)
-    pos, vel, u = _rand_states(rng, 40, 2.4, 0.8)
+    pos, vel, u = _rand_states(rng, 40, 3.0, 0.8)  # dense enough for rows, not so dense that rows contradict
     bb = BrakingBarrier(PRM)
     us = bb.swarm(u, pos, vel)
     n = len(pos)
@@ -107,8 +107,9 @@ def test_rows_only_for_pairs_within_the_speed_range():
     bb = BrakingBarrier(PRM)
     u = np.zeros_like(pos)
     bb.swarm(u, pos, np.zeros_like(pos))
-    assert bb.rows == 0  # at rest the range is Rs + one period: 1.3 + 0.6·0.22 + 0.36/12 < 2.6
-    assert barrier_range(6.0, PRM) == pytest.approx(1.3 + 6 * 0.22 + 36 / 12)
+    # at rest the range is Rs + one period + the worst-case lag: 1.3 + 0.6·0.22 + 6·0.17² + (0.6 + 12·0.17)²/12 < 2.6
+    assert bb.rows == 0
+    assert barrier_range(6.0, PRM) == pytest.approx(1.3 + 6 * 0.22 + 6 * 0.17**2 + (6 + 12 * 0.17) ** 2 / 12)
     vel = np.zeros_like(pos)
     vel[:, 0] = 3.0
     vel[::2, 0] = -3.0
@@ -136,11 +137,10 @@ def _two_agents(v, filt, lag_steps, steps=400, T=0.05):
 
 
 @settings(deadline=None, max_examples=6)
-@given(st.floats(0.5, 4.0), st.integers(0, 2))
+@given(st.floats(0.5, 4.0), st.integers(0, 3))
 def test_head_on_pair_stops_outside_rs_with_lag(v, lag_steps):
-    """The barrier's lag is the delay plus the period the command is held: the pair stops at Rs. (Its
-    first-order prediction covers delays up to about 2 periods beyond the hold; with 3 the pair
-    overshoots by ~6 cm, docs/design.md §7.)"""
+    """The barrier's lag is the delay plus the period the command is held: the pair stops at Rs, for
+    delays up to 3 periods beyond the hold (the worst-case closing during the lag, docs/design.md §3.2)."""
     f = make_braking_barrier(Rs=1.3, a_brake=3.0, lag=(lag_steps + 1) * 0.05, period=0.05, a_max=6.0)
     assert _two_agents(v, f, lag_steps) >= 1.3 - 1e-3  # discrete time: within a millimetre
     assert _two_agents(v, lambda u, p, vel: u, lag_steps) < 1.3  # without it they collide
@@ -177,3 +177,54 @@ def test_projection_is_exact_and_compiled_equals_python():
         u2, ok2, ch2 = project_agents.py_func(uh, off, N, B, 1e-9)
         np.testing.assert_allclose(u2, u, atol=1e-12)
         np.testing.assert_array_equal(ok2, ok)
+
+
+def _full_thrust_pair(filt, lag_steps, d0=4.0, steps=200, T=0.05):
+    """Two point masses at rest ``d0`` apart whose nominal is full thrust towards each other, the command
+    applied ``lag_steps`` periods late (then held for a period) and clipped to a_max: during the lag the
+    pair keeps closing at ``2 a_max`` whatever the barrier commands now."""
+    p = np.array([[-d0 / 2, 0.0, -5.0], [d0 / 2, 0.0, -5.0]])
+    vel = np.zeros((2, 3))
+    queue = [np.zeros((2, 3))] * lag_steps
+    dmin = np.inf
+    for _ in range(steps):
+        u, _ = clip_norm(filt(np.array([[6.0, 0, 0], [-6.0, 0, 0]]), p, vel), 6.0)
+        queue.append(u)
+        a = queue.pop(0)
+        for _ in range(10):
+            vel = vel + a * T / 10
+            p = p + vel * T / 10
+        dmin = min(dmin, float(np.linalg.norm(p[0] - p[1])))
+    return dmin
+
+
+@pytest.mark.parametrize("lag_steps", [0, 1, 2, 3])
+def test_pair_accelerating_together_stops_outside_rs_with_lag(lag_steps):
+    """The barrier's prediction over the lag takes the worst-case closing acceleration 2 a_max (the
+    commands already in flight), not the current relative velocity alone (docs/design.md §3.2): the pair
+    stays outside Rs at every lag; with ``lag_accel=0`` (the prediction at the current relative velocity)
+    it gets inside Rs once the lag is 4 periods (0.2 s, the rigid body's is 0.17 s)."""
+    lag = (lag_steps + 1) * 0.05
+    f = make_braking_barrier(Rs=1.3, a_brake=3.0, lag=lag, period=0.05, a_max=6.0)
+    assert _full_thrust_pair(f, lag_steps) >= 1.3
+    if lag_steps == 3:
+        f0 = make_braking_barrier(Rs=1.3, a_brake=3.0, lag=lag, period=0.05, a_max=6.0, lag_accel=0.0)
+        assert _full_thrust_pair(f0, lag_steps) < 1.2
+
+
+def test_barrier_command_stays_within_a_max():
+    """Nothing after the layer re-clips its push (docs/design.md §3.2): a projection longer than a_max
+    is brought back onto the sphere along the segment to the shortest command that meets the rows (so
+    every row still holds); only rows that no command within a_max meets are left to the clip and counted."""
+    bb = BrakingBarrier(PRM)
+    n = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+    b = np.array([4.0, 1.0, -9.0])
+    u_star = np.array([[4.0, 6.0, 1.0]])  # the projection of (0, 6, 0) onto the first two rows
+    out = bb._within_a_max(u_star, np.array([True]), np.array([0, 3]), n, b)
+    assert np.linalg.norm(out[0]) == pytest.approx(6.0)
+    assert np.all(n @ out[0] >= b - 1e-9)
+    np.testing.assert_allclose(out[0], [4.0, np.sqrt(36 - 17), 1.0])  # u0 = (4, 0, 1), then along y
+    assert bb.infeasible == 0
+    far = bb._within_a_max(np.array([[7.0, 0.0, 0.0]]), np.array([True]), np.array([0, 1]), n[:1], np.array([7.0]))
+    np.testing.assert_allclose(far[0], [7.0, 0.0, 0.0])  # u0 itself is beyond a_max: kept, counted
+    assert bb.infeasible == 1

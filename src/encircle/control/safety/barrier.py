@@ -9,8 +9,15 @@ Barrier (the double-integrator certificate of Wang, Ames & Egerstedt 2017, Eq. 1
 :mod:`encircle.control.baselines.cbf`, evaluated at the state ``t_lag`` ahead): for agent i and a
 neighbour j, ``Δp = p_i − p_j``, ``d = |Δp|``, ``n = Δp / d``, ``Δv = v_i − v_j``, ``ḋ = n·Δv``,
 
-    g = d + ḋ t_lag − Rs          (the gap when the command takes effect)
-    h = φ(g) + ḋ                  (h ≥ 0: the pair can still stop before Rs braking at a_b each)
+    g = d + ḋ t_lag − ½ a_c t_lag² − Rs    (the gap when the command takes effect, worst case)
+    h = φ(g) + ḋ − a_c t_lag               (h ≥ 0: the pair can still stop before Rs braking at a_b each)
+
+where ``a_c`` (``lag_accel``, default ``2 a_max``) is the closing acceleration the pair may keep during
+the lag: the commands already in flight (the attitude loop has not turned the thrust yet) can be
+anything up to ``a_max`` each, so the prediction takes the worst case, not the current relative
+velocity alone (with ``a_c = 0`` a pair whose nominal pulled it together got inside Rs:
+``tests/unit/test_safety_layer.py``). ``a_c`` is constant over the lag, so ``ḣ`` has the same form as
+without it,
 
 with ``φ(g) = √(4 a_b g)`` for ``g ≥ g0`` (``min_gap``) and the line ``g √(4 a_b / g0)`` below it, so
 that ``h < 0`` inside Rs and a pair that got there is pushed out. ``ḣ ≥ −γ h`` gives, with
@@ -28,9 +35,14 @@ problem gets an L1-penalized slack per row (weight ``slack_weight``) and is solv
 agents in one sparse block-diagonal problem; counted as ``safety_infeasible`` when a slack is used. ``swarm`` (the simulator) and ``edges`` (one agent over MQTT,
 with the neighbour states it received) build the same rows and give the same commands.
 
+The layer is the last step that shapes the command: a projection longer than ``a_max`` is brought back
+within it along the segment to the shortest command that meets the rows (:meth:`BrakingBarrier._within_a_max`),
+so Eq. 36's norm clip after it never undoes a row.
+
 Barrier range: a pair whose speeds are ``|v_i|, |v_j|`` can close at most at ``w = |v_i| + |v_j| + 2
-a_max T`` during the next period; it needs a row iff ``d ≤ Rs + w (t_lag + T) + w² / (4 a_b)`` (F1 with
-one more period). Only such pairs are built: the cost follows the number of close pairs, not N².
+a_max T`` during the next period; it needs a row iff ``d ≤ Rs + w (t_lag + T) + ½ a_c t_lag² + (w + a_c
+t_lag)² / (4 a_b)`` (F1 with one more period and the worst-case lag). Only such pairs are built: the cost
+follows the number of close pairs, not N².
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from encircle.control.filters import AvoidanceFilter
+from encircle.control.safety.allocation import budget_scale
 from encircle.control.safety.project import project_agents
 
 
@@ -60,6 +73,12 @@ class BarrierParams:
     slack_weight: float = 1e3
     min_gap: float = 0.02  # m, g0: below it φ is linear (see the module docstring)
     tol: float = 1e-9
+    lag_accel: float | None = None  # m/s², a_c: relative closing acceleration assumed during the lag; None: 2 a_max
+
+    @property
+    def a_lag(self) -> float:
+        """``a_c``: the closing acceleration of a pair during the lag (the worst case ``2 a_max`` by default)."""
+        return 2.0 * self.a_max if self.lag_accel is None else self.lag_accel
 
     def __post_init__(self) -> None:
         if not (self.Rs > 0 and self.a_brake > 0 and self.lag >= 0 and self.period > 0 and self.a_max > 0 and self.gamma > 0):
@@ -68,7 +87,9 @@ class BarrierParams:
 
 def barrier_range(w, prm: BarrierParams):
     """The distance within which a pair closing at up to ``w`` (m/s) needs a row (module docstring)."""
-    return prm.Rs + w * (prm.lag + prm.period) + w * w / (4.0 * prm.a_brake)
+    t, ac = prm.lag, prm.a_lag
+    wl = w + ac * t
+    return prm.Rs + w * (prm.lag + prm.period) + 0.5 * ac * t * t + wl * wl / (4.0 * prm.a_brake)
 
 
 def barrier_rows(dp: np.ndarray, dv: np.ndarray, prm: BarrierParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -82,13 +103,15 @@ def barrier_rows(dp: np.ndarray, dv: np.ndarray, prm: BarrierParams) -> tuple[np
         nz = np.where(sv[:, None] > 0, dv[zero] / np.maximum(sv, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
         n[zero] = nz
     ddot = np.einsum("ij,ij->i", n, dv)
-    g = d + ddot * prm.lag - prm.Rs
+    t, ac = prm.lag, prm.a_lag
+    g = d + ddot * t - 0.5 * ac * t * t - prm.Rs  # the gap when the command takes effect (worst case)
+    ddot_l = ddot - ac * t  # the closing speed then
     a, g0 = prm.a_brake, prm.min_gap
     root = np.sqrt(4.0 * a * np.maximum(g, g0))
     steep = g < g0  # below g0 (and inside Rs) φ continues as the line through 0: h < 0 there, the pair is pushed apart
     phi = np.where(steep, g * np.sqrt(4.0 * a / g0), root)
     dphi = np.where(steep, np.sqrt(4.0 * a / g0), 2.0 * a / root)
-    h = phi + ddot
+    h = phi + ddot_l
     curv = (np.einsum("ij,ij->i", dv, dv) - ddot * ddot) / d_safe
     lb = (-prm.gamma * h - dphi * ddot) / (1.0 + prm.lag * dphi) - curv
     return n, 0.5 * lb, h
@@ -100,7 +123,7 @@ class BrakingBarrier(AvoidanceFilter):
     ``pairs_within(pos, radius) -> (P, 2)`` finds the candidate pairs of ``swarm`` (a k-d tree by
     default; the simulator's numba path passes its compiled search). Counters (``metrics.json`` under
     ``avoidance``): ``safety_interventions`` (agent-periods whose command it changed), ``safety_infeasible``
-    (agent-periods in which no command met every row: a slack was used), ``safety_rows`` (rows built)."""
+    (agent-periods in which no command met every row, or none within ``a_max``: a slack was used, or the clip), ``safety_rows`` (rows built)."""
 
     name = "braking-barrier"
 
@@ -192,9 +215,36 @@ class BrakingBarrier(AvoidanceFilter):
             )
             u_act[hard] = u_hard
             self.infeasible += int(used_slack.sum())
+        u_act = self._within_a_max(u_act, ok, offsets, n[sel], b[sel])
         u[active] = u_act
         self.interventions += len(active)
         return u
+
+    def _within_a_max(self, u_act, ok, offsets, n, b):
+        """The barrier's command within the acceleration cap, so that nothing after the layer re-clips it
+        (Eq. 36's step clips the norm to ``a_max``, which could undo a row). For an agent whose projection
+        ``u*`` is longer than ``a_max``: ``u0``, the shortest command meeting its rows (the projection of
+        0); if ``|u0| ≤ a_max`` the point of the segment ``[u0, u*]`` (inside the rows: both ends are) on
+        the sphere ``|u| = a_max``, else ``u0`` (no command within the cap meets every row: counted in
+        ``safety_infeasible``, the caller clips it)."""
+        a_max = self.prm.a_max
+        over = np.flatnonzero(ok & (np.einsum("ij,ij->i", u_act, u_act) > (a_max * (1.0 + 1e-9)) ** 2))
+        if len(over) == 0:
+            return u_act
+        lo, hi = offsets[over], offsets[over + 1]
+        cnt = hi - lo
+        rows = np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(cnt.sum())
+        offs = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
+        u0, ok0, _ = self._project(
+            np.zeros((len(over), 3)), offs, np.ascontiguousarray(n[rows]), np.ascontiguousarray(b[rows]), self.prm.tol
+        )
+        fits = ok0 & (np.einsum("ij,ij->i", u0, u0) <= a_max * a_max)
+        seg = u_act[over] - u0
+        lam = budget_scale(np.where(fits[:, None], u0, 0.0), seg, a_max)
+        out = u_act.copy()
+        out[over] = np.where(fits[:, None], u0 + lam[:, None] * seg, u0)
+        self.infeasible += int((~fits).sum())
+        return out
 
 
 def _solve_blocks(u_hat: np.ndarray, row_agent: np.ndarray, n: np.ndarray, b: np.ndarray, prm: BarrierParams):
