@@ -200,7 +200,7 @@ def test_piecewise_metrics_match_the_whole_table_definitions(K, piece, switch, s
 
 
 def test_pair_minima_in_pieces_are_the_minima_over_every_record(monkeypatch):
-    import encircle.sim.reduce as reduce
+    import encircle.sim.distances as distances
 
     res = simulate(load_scenario("paper-formation-change", {"duration_s": 6.0, "vehicle.model": "point_mass"}))
     m, L = res.mission, res.log
@@ -209,7 +209,7 @@ def test_pair_minima_in_pieces_are_the_minima_over_every_record(monkeypatch):
     pieces = PairMinima(m)
     for r0 in range(0, len(L.t), 13):
         pieces.update(r0, L.slice(r0, r0 + 13))
-    monkeypatch.setattr(reduce, "LARGE_SWARM", 0)  # the spatial hash of large swarms finds the same pairs
+    monkeypatch.setattr(distances, "LARGE_SWARM", 0)  # the spatial hash of large swarms finds the same pairs
     hashed = PairMinima(m).run(L)
     a, b, c = whole.table(), pieces.table(), hashed.table()
     np.testing.assert_array_equal(a["min_distance_m"], b["min_distance_m"])

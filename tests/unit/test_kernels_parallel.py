@@ -12,6 +12,7 @@ import sys
 import numba
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import encircle.kernels.fast as KF
 from encircle.control.avoidance import HookeParams
@@ -147,3 +148,51 @@ def test_distance_check_two_passes_match_the_kd_tree():
     np.testing.assert_array_equal(np.linalg.norm(pos[fast[1]] - pos, axis=1), fast[0])
     assert fast[2] == ref[2] > 0 and fast[3] == ref[3] > 0
     assert np.sum(fast[0] > D.NEAR_RADIUS_M) > 100 and fast[0][-1] > D.NEAREST_RADIUS_M  # every pass had work
+
+
+def test_pair_candidates_of_a_moving_large_swarm_are_the_k_d_trees_pairs(two_threads):
+    """The per-pair minima's candidates (sim/distances.py ``PairCandidates``): for a large swarm a Verlet
+    list kept over the records; once PairMinima keeps ``d <= radius`` they are, record after record, the
+    k-d tree's pairs within the radius — also across the list's rebuilds."""
+    from encircle.sim import distances as D
+
+    rng = np.random.default_rng(11)
+    n = D.LARGE_SWARM + 400
+    pos = np.zeros((n, 3))
+    pos[:, :2] = 3.1 * np.stack(np.divmod(np.arange(n), 60), axis=1) + rng.uniform(-0.8, 0.8, (n, 2))
+    pos[:, 2] = 10 + rng.normal(0, 0.3, n)
+    pos[:200] = pos[200:400] + rng.normal(0, 0.8, (200, 3))
+    vel = rng.normal(0, 0.5, (n, 3))
+    radius = 4.4  # 2 Rc of the default
+
+    def kept(p, x):
+        d = np.linalg.norm(x[p[:, 0]] - x[p[:, 1]], axis=1)
+        keep = p[d <= radius]
+        return keep[np.lexsort((keep[:, 1], keep[:, 0]))]
+
+    cand = D.PairCandidates(radius)
+    for _ in range(12):  # 0.05 s records at up to a few m/s: several rebuilds
+        got = cand(pos)
+        assert np.all(got[:, 0] < got[:, 1])
+        tree = cKDTree(pos).query_pairs(radius, output_type="ndarray")
+        assert len(tree) > n  # most agents have a neighbour or two within the radius
+        np.testing.assert_array_equal(kept(got, pos), kept(tree, pos))
+        pos = pos + 0.05 * vel
+    assert 1 < cand._verlet.rebuilds < 12
+
+
+def test_the_pair_sort_is_lexsort():
+    """``fast_pairs_within``'s rows in lexicographic order by the O(P + N) sort: np.lexsort's rows."""
+    rng = np.random.default_rng(5)
+    for n, P in ((1, 0), (2, 1), (50, 300), (3000, 20000)):
+        i = rng.integers(0, max(1, n - 1), P)
+        j = i + 1 + rng.integers(0, n, P) % np.maximum(1, n - 1 - i)
+        p = np.unique(np.stack([i, j], axis=1), axis=0)
+        p = p[rng.permutation(len(p))]
+        want = p[np.lexsort((p[:, 1], p[:, 0]))] if len(p) else p
+        np.testing.assert_array_equal(hooke.sort_pairs_kernel(np.ascontiguousarray(p, np.int64).reshape(-1, 2), n), want)
+    pos = rng.uniform(0, 30, (2500, 3))
+    from encircle.control.avoidance import pairs_within
+
+    ref = pairs_within(pos, 2.2)  # the k-d tree's pairs, in its order
+    np.testing.assert_array_equal(KF.fast_pairs_within(pos, 2.2), ref[np.lexsort((ref[:, 1], ref[:, 0]))])

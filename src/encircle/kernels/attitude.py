@@ -74,7 +74,7 @@ def _finalize_one(
     flags[i] = f
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _finalize_outputs(N):
     return (
         np.empty(N),
@@ -87,7 +87,7 @@ def _finalize_outputs(N):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def finalize_kernel(
     U, vel, yaw, a_max, period, v_cap, has_cap, horizon, mass, max_tilt, max_thrust, has_max_thrust, min_thrust_frac, g
 ):
@@ -105,7 +105,7 @@ def finalize_kernel(
     return roll, pitch, yaw_out, thrust, accel, flags, capped
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def finalize_kernel_parallel(
     U, vel, yaw, a_max, period, v_cap, has_cap, horizon, mass, max_tilt, max_thrust, has_max_thrust, min_thrust_frac, g
 ):

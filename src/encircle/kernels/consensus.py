@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def consensus_kernel(
     own_pos,
     own_vel,
@@ -60,7 +60,7 @@ def consensus_kernel(
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nominal_kernel(
     gamma1,
     alt_kp,
@@ -126,7 +126,7 @@ def nominal_kernel(
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def receiver_rows(recv, n):
     """The edges grouped by receiver, each receiver's in their original order (a stable counting sort):
     ``(first (n + 1,), edges (E,))``, receiver i's edges being ``edges[first[i]:first[i + 1]]``."""
@@ -144,7 +144,7 @@ def receiver_rows(recv, n):
     return first, edges
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def nominal_kernel_parallel(
     gamma1,
     alt_kp,

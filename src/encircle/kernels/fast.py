@@ -45,6 +45,7 @@ from encircle.kernels.hooke import (
     nearest_within_kernel,
     pairs_within_kernel,
     pairs_within_kernel_parallel,
+    sort_pairs_kernel,
 )
 from encircle.kernels.rigid_body import rigid_body_kernel, rigid_body_kernel_parallel
 
@@ -99,13 +100,14 @@ def fast_hooke_swarm(pos, vel, prm: HookeParams, return_counts: bool = False):
     return (out, nc, nu) if return_counts else out
 
 
-def fast_pairs_within(pos, radius: float) -> np.ndarray:
-    """:func:`encircle.control.avoidance.pairs_within` (rows sorted lexicographically)."""
+def fast_pairs_within(pos, radius: float, sort: bool = True) -> np.ndarray:
+    """:func:`encircle.control.avoidance.pairs_within` (rows sorted lexicographically; ``sort=False``: in
+    the hash's order, for callers to whom the order does not matter — the sort costs as much as the search)."""
     pos = _f64(pos)
     p = (pairs_within_kernel_parallel if use_parallel(len(pos)) else pairs_within_kernel)(pos, float(radius))
-    if len(p):
-        p = p[np.lexsort((p[:, 1], p[:, 0]))]
-    return p.astype(np.intp)
+    if sort and len(p):
+        p = sort_pairs_kernel(p, len(pos))  # = p[np.lexsort((p[:, 1], p[:, 0]))], in O(P + N)
+    return p.astype(np.intp, copy=False)
 
 
 def fast_nearest_within(pos, radius: float) -> tuple[np.ndarray, np.ndarray]:

@@ -128,7 +128,7 @@ def _pair_term(px, py, pz, vx, vy, vz, Rc, Rs, alpha, beta, form, min_gap, id_i,
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _table_size(n):
     T = 16
     while T < 2 * n:
@@ -136,7 +136,7 @@ def _table_size(n):
     return T
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _row_stride(T):
     b = 0
     while (1 << (b + 1)) <= T:
@@ -144,7 +144,7 @@ def _row_stride(T):
     return np.int64((1 << ((b + 1) // 2)) + 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def build_cell_hash(pos, h):
     """Sort agents by hashed cell key (counting sort). Returns (order, cells_sorted (N,3) int64, start (T+1,), T)."""
     N = pos.shape[0]
@@ -186,7 +186,7 @@ def build_cell_hash(pos, h):
 CELL_FACTOR = 2.0  # cell side = CELL_FACTOR · Rc: a ball of radius Rc touches 2 cells per axis (8 lookups, not 27)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap, cell_factor=CELL_FACTOR):
     """Σ_j u_ij for every agent, candidate pairs found by the spatial hash within ``r =
     candidate_radius(Rc)``. Returns (N, 3), the number of pairs within Rc, and the numbers of
@@ -270,7 +270,7 @@ def hooke_swarm_kernel(pos, vel, Rc, Rs, alpha, beta, form, min_gap, cell_factor
     return out, npairs, ncoinc, nunres
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pairs_within_kernel(pos, radius):
     """All unordered pairs (i, j), i < j, with |p_i − p_j| ≤ radius (any order of rows), via the hash."""
     N = pos.shape[0]
@@ -311,7 +311,7 @@ def pairs_within_kernel(pos, radius):
     return res[:n].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hooke_edges_kernel(
     recv, own_pos, own_vel, nb_pos, nb_vel, Rc, Rs, alpha, beta, form, min_gap, n_receivers, own_ids, nb_ids, use_ids
 ):
@@ -351,7 +351,7 @@ def hooke_edges_kernel(
     return out, ncoinc, nunres
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nearest_within_kernel(pos, radius):
     """Distance to (and index of) each agent's nearest other agent if it is within ``radius``
     (``inf`` / −1 otherwise), by the same spatial hash. The minimum over agents is the swarm's
@@ -395,7 +395,7 @@ def nearest_within_kernel(pos, radius):
     return nn, idx
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hooke_list_kernel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_gap):
     """Σ_j u_ij over a candidate pair list ``pairs (M, 2)`` (a superset of the pairs within Rc, e.g. a
     Verlet list): each pair kept by the same test as :func:`hooke_swarm_kernel` is applied to both
@@ -438,7 +438,7 @@ def hooke_list_kernel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_gap):
     return out, n, ncoinc, nunres
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def moved_more_than(pos, ref, dist):
     """True if any agent is farther than ``dist`` from its reference position (early exit)."""
     lim2 = dist * dist
@@ -452,7 +452,7 @@ def moved_more_than(pos, ref, dist):
 
 
 # ----------------------------------------------------------------------------------- parallel variants
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def hooke_list_kernel_parallel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_gap, n_threads):
     """:func:`hooke_list_kernel` over numba's threads: the pair list cut into ``n_threads`` contiguous chunks, each summed into its own ``(N, 3)`` buffer, the buffers added in thread order. The same
     pair terms; only the order of the additions per agent differs from the single-thread kernel
@@ -535,7 +535,7 @@ def _pairs_of(s, pos, order, cells, start, my, mask, r2, res, n0, write):
     return n - n0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def pairs_within_kernel_parallel(pos, radius):
     """:func:`pairs_within_kernel` over numba's threads, in two passes (count per agent, then fill at the
     prefix sums): the same rows in the same order."""
@@ -597,13 +597,13 @@ def _nearest_of(s, pos, order, cells, start, my, mask, inv, radius, r2, ra2, rb2
     return best, bj, na, nb
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest_setup(pos, radius):
     order, cells, start, T = build_cell_hash(pos, radius)
     return order, cells, start, np.int64(T - 1), _row_stride(T), 1.0 / radius
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nearest_counts_kernel(pos, radius, ra, rb):
     """Per agent the distance to and index of the nearest other agent within ``radius`` (inf / −1 if none;
     of equally near ones the lowest index), and the numbers of unordered pairs within ``ra`` and ``rb``
@@ -630,7 +630,7 @@ def nearest_counts_kernel(pos, radius, ra, rb):
     return nn, idx, na, nb
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def nearest_counts_kernel_parallel(pos, radius, ra, rb):
     """:func:`nearest_counts_kernel` with the agents' searches spread over numba's threads: the same numbers."""
     N = pos.shape[0]
@@ -653,7 +653,7 @@ def nearest_counts_kernel_parallel(pos, radius, ra, rb):
     return nn, idx, na, nb
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nearest_of_kernel(pos, radius, agents):
     """The nearest other agent within ``radius`` of each of ``agents`` only (distance or inf, index or −1;
     ties: the lowest index): the second, wider search of the distance check for the few agents the first
@@ -674,3 +674,33 @@ def nearest_of_kernel(pos, radius, agents):
             nn[q] = math.sqrt(best)
             idx[q] = bj
     return nn, idx
+
+
+@njit(cache=True, nogil=True)
+def sort_pairs_kernel(pairs, n):
+    """Rows ``(i, j)`` of distinct pairs with ``0 ≤ i < n`` sorted lexicographically — what
+    ``pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]`` gives (rows are distinct, so order is total), in
+    O(P + n): a counting sort on i, then each i's few j by insertion."""
+    P = pairs.shape[0]
+    start = np.zeros(n + 1, dtype=np.int64)
+    for r in range(P):
+        start[pairs[r, 0] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    out = np.empty((P, 2), dtype=np.int64)
+    for r in range(P):
+        i = pairs[r, 0]
+        q = fill[i]
+        out[q, 0] = i
+        out[q, 1] = pairs[r, 1]
+        fill[i] += 1
+    for i in range(n):
+        for a in range(start[i] + 1, start[i + 1]):
+            j = out[a, 1]
+            b = a - 1
+            while b >= start[i] and out[b, 1] > j:
+                out[b + 1, 1] = out[b, 1]
+                b -= 1
+            out[b + 1, 1] = j
+    return out

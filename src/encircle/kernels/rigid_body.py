@@ -303,7 +303,9 @@ def _rb_blocks(
             max_step[1] = max(max_step[1], S[48 * B + j])
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})  # no ZeroDivisionError branch: it would block vectorization
+@njit(
+    cache=True, nogil=True, error_model="numpy", fastmath={"contract"}
+)  # no ZeroDivisionError branch: it would block vectorization
 def rigid_body_kernel(
     pos,
     vel,
@@ -384,7 +386,7 @@ def rigid_body_kernel(
     return P, Vv, E, W, max_step
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def rigid_body_kernel_parallel(
     pos,
     vel,

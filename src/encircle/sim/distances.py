@@ -9,6 +9,38 @@ from scipy.spatial import cKDTree
 LARGE_SWARM = 2000  # above this many agents the distance check uses the numba spatial hash (if numba is there)
 NEAR_RADIUS_M = 4.0  # the first hash search radius (cells of this side: few candidates per agent)
 NEAREST_RADIUS_M = 10.0  # the second, for the agents the first left alone; beyond it the k-d tree
+PAIR_SKIN_M = 1.0  # the per-pair minima's Verlet skin: records 50 ms apart at ≤ 3 m/s rebuild every 3 or more
+
+
+class PairCandidates:
+    """The candidate pairs ``(i, j)``, i < j, ``(P, 2)`` in no particular order, of one swarm over its
+    records: every pair within ``radius`` and perhaps some beyond (the caller keeps ``d ≤ radius``) —
+    what :class:`~encircle.sim.reduce.PairMinima` looks at per logged record. Small swarms: the k-d
+    tree's ``query_pairs``; large ones: a Verlet list (:class:`encircle.kernels.fast.VerletPairs`,
+    rebuilt by the spatial hash only when an agent has moved half its skin), so most records cost
+    no search at all."""
+
+    def __init__(self, radius: float):
+        self.radius = float(radius)
+        self._verlet = None
+
+    @property
+    def version(self) -> int | None:
+        """Changes when the Verlet list is rebuilt (the same list, the same array, until then); None for the
+        k-d tree, whose pairs are new every call."""
+        return None if self._verlet is None else self._verlet.rebuilds
+
+    def __call__(self, pos: np.ndarray) -> np.ndarray:
+        if len(pos) > LARGE_SWARM:
+            try:
+                from encircle.kernels.fast import VerletPairs
+            except ImportError:  # pragma: no cover - numba not installed
+                pass
+            else:
+                if self._verlet is None:
+                    self._verlet = VerletPairs(self.radius, PAIR_SKIN_M)
+                return self._verlet.pairs(pos)
+        return cKDTree(pos).query_pairs(self.radius, output_type="ndarray")
 
 
 def nearest_and_close_pairs(pos: np.ndarray, Rs: float, contact: float) -> tuple[np.ndarray, np.ndarray, int, int]:

@@ -94,11 +94,13 @@ class Recorder:
     def result(self, wall_time_s: float, extra: dict) -> SimResult:
         """The run's result; ``extra["avoidance"]`` holds the filter's (and the safety layer's) event counts
         during this run, ``extra["timing_s"]`` the wall time of the control law, the vehicle model and the
-        distance check."""
+        distance check (and for a streamed log ``writer_cpu``, the CPU time of its writer thread)."""
         now = self._counters()
         extra = extra | {"avoidance": {k: v - self._counters0.get(k, 0) for k, v in now.items()}}
         extra["timing_s"] = {"control": float(self.ctl_time.sum()), "vehicle": self.vehicle_s, "distance": self.distance_s}
         self.log.close()
+        if hasattr(self.log, "writer_cpu_s"):  # a streamed log: its writer thread's CPU time (beside the run)
+            extra["timing_s"]["writer_cpu"] = float(self.log.writer_cpu_s)
         return SimResult(
             mission=self.m,
             log=self.log,

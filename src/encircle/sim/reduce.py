@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from encircle.sim.distances import LARGE_SWARM
+from encircle.sim.distances import PairCandidates
 
 if TYPE_CHECKING:
     from encircle.sim.log import SimLog
@@ -176,7 +176,8 @@ class MetricsReducer:
 
 class PairMinima:
     """Per pair of quadrotors that ever came within ``radius`` (default 2 Rc) of each other: the minimum
-    3-D distance and when it happened (pairs found with a k-d tree per logged record, not all N² pairs)."""
+    3-D distance and when it happened (pairs found with a k-d tree or the spatial hash per logged record,
+    a Verlet list for large swarms, :class:`~encircle.sim.distances.PairCandidates`; not all N² pairs)."""
 
     def __init__(self, m: Mission, radius: float | None = None):
         self.m = m
@@ -185,41 +186,69 @@ class PairMinima:
         self.keys = np.zeros(0, np.int64)  # i * N + j, sorted
         self.d = np.zeros(0)
         self.t = np.zeros(0)
-
-    def _pairs(self, P: np.ndarray) -> np.ndarray:
-        if self.N > LARGE_SWARM:
-            try:
-                from encircle.kernels import fast_pairs_within
-            except ImportError:  # pragma: no cover - numba not installed
-                pass
-            else:  # the spatial hash: an O(N) pass; candidates, filtered on the distance below
-                return fast_pairs_within(P, self.radius * (1 + 1e-9))
-        from scipy.spatial import cKDTree
-
-        return cKDTree(P).query_pairs(self.radius, output_type="ndarray")
+        self._candidates = PairCandidates(self.radius)
+        self._version: int | None = None
+        self._at = np.zeros(0, np.intp)
 
     def update(self, r0: int, L: SimLog) -> None:
+        """Records ``r0 …`` of the piece ``L`` (in record order)."""
         for k in range(len(L.t)):
             P = np.asarray(L.pos[k], dtype=np.float64)
-            pairs = self._pairs(P)
-            if len(pairs) == 0:
+            pairs = self._candidates(P)
+            version = self._candidates.version
+            if version is None:
+                self.add(float(L.t[k]), P, pairs)
                 continue
-            d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
-            ok = d <= self.radius
-            keys, d = pairs[ok, 0].astype(np.int64) * self.N + pairs[ok, 1], d[ok]
+            if version != self._version:  # a new Verlet list: its pairs get their rows once
+                self._register(pairs)
+                self._version = version
+            self._update_listed(float(L.t[k]), P, pairs)
+
+    def _register(self, pairs: np.ndarray) -> None:
+        """Rows for every pair of a candidate list (new ones with d = inf: not yet within the radius;
+        :meth:`table` leaves those out); ``_at``: each listed pair's row."""
+        keys = pairs[:, 0].astype(np.int64) * self.N + pairs[:, 1]
+        at = np.searchsorted(self.keys, keys)
+        seen = at < len(self.keys)
+        seen[seen] = self.keys[at[seen]] == keys[seen]
+        if not seen.all():
+            new = keys[~seen]
+            allk = np.concatenate([self.keys, new])
+            o = np.argsort(allk, kind="stable")
+            self.keys = allk[o]
+            self.d = np.concatenate([self.d, np.full(len(new), np.inf)])[o]
+            self.t = np.concatenate([self.t, np.full(len(new), np.nan)])[o]
             at = np.searchsorted(self.keys, keys)
-            seen = at < len(self.keys)
-            seen[seen] = self.keys[at[seen]] == keys[seen]
-            closer = np.zeros(len(keys), bool)
-            closer[seen] = d[seen] < self.d[at[seen]]  # strictly: the earliest time of the minimum stays
-            self.d[at[closer]], self.t[at[closer]] = d[closer], float(L.t[k])
-            if not seen.all():
-                new = ~seen
-                allk = np.concatenate([self.keys, keys[new]])
-                o = np.argsort(allk, kind="stable")
-                self.keys = allk[o]
-                self.d = np.concatenate([self.d, d[new]])[o]
-                self.t = np.concatenate([self.t, np.full(int(new.sum()), float(L.t[k]))])[o]
+        self._at = at
+
+    def _update_listed(self, t: float, P: np.ndarray, pairs: np.ndarray) -> None:
+        """:meth:`add` for the pairs of the registered list: no search, no insertion."""
+        d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+        closer = (d <= self.radius) & (d < self.d[self._at])  # strictly: the earliest time of the minimum stays
+        at = self._at[closer]
+        self.d[at], self.t[at] = d[closer], t
+
+    def add(self, t: float, P: np.ndarray, pairs: np.ndarray) -> None:
+        """One record at time t: positions ``P (N, 3)`` and candidate pairs ``(i, j)``, i < j (the pairs
+        within ``radius`` among them are kept; their order does not matter)."""
+        if len(pairs) == 0:
+            return
+        d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+        ok = d <= self.radius
+        keys, d = pairs[ok, 0].astype(np.int64) * self.N + pairs[ok, 1], d[ok]
+        at = np.searchsorted(self.keys, keys)
+        seen = at < len(self.keys)
+        seen[seen] = self.keys[at[seen]] == keys[seen]
+        closer = np.zeros(len(keys), bool)
+        closer[seen] = d[seen] < self.d[at[seen]]  # strictly: the earliest time of the minimum stays
+        self.d[at[closer]], self.t[at[closer]] = d[closer], t
+        if not seen.all():
+            new = ~seen
+            allk = np.concatenate([self.keys, keys[new]])
+            o = np.argsort(allk, kind="stable")
+            self.keys = allk[o]
+            self.d = np.concatenate([self.d, d[new]])[o]
+            self.t = np.concatenate([self.t, np.full(int(new.sum()), t)])[o]
 
     def run(self, log: SimLog) -> PairMinima:
         for r0, piece in log.pieces():
@@ -228,7 +257,8 @@ class PairMinima:
 
     def table(self) -> dict:
         """The ``pair_min_distance`` table, closest pair first."""
-        o = np.argsort(self.d, kind="stable")
+        came = np.flatnonzero(self.d < np.inf)  # rows of a candidate list whose pair never came within the radius: out
+        o = came[np.argsort(self.d[came], kind="stable")]
         i, j = self.keys[o] // self.N, self.keys[o] % self.N
         return {"agent_a": (i, self.m.ids), "agent_b": (j, self.m.ids), "min_distance_m": self.d[o], "t_s": self.t[o]}
 

@@ -10,6 +10,7 @@ import queue
 import shutil
 import tempfile
 import threading
+import time
 import weakref
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,8 @@ from encircle.sim.tables import PIECE_ROWS, TableWriter
 
 #: the tables that come from the time series, one row group per piece
 LOG_TABLES = ("timeseries", "targets", "distance")
+#: pieces of a streamed log: one being filled by the simulator while the writer thread works on another
+BUFFERS = 2
 
 
 class Labels:
@@ -109,7 +112,13 @@ class StreamLog:
     """A log that lives in the run's tables (see the module docstring): ``reduced`` holds the reducers, whose
     results the metrics, ``pair_min_distance`` and the figures use; ``files`` are the tables, in
     ``store_dir`` (``log.dir``; without it a temporary folder, removed when the log is — ``write_run``
-    moves the tables out). Nothing it keeps grows with the number of records."""
+    moves the tables out). Nothing it keeps grows with the number of records.
+
+    The simulator's thread only copies each record into a preallocated piece (one of :data:`BUFFERS`);
+    a full piece goes to the writer thread, which builds its rows (:func:`record_pieces`), encodes and
+    compresses them (pyarrow releases the GIL there) and feeds the reducers, piece after piece in record
+    order, then hands the piece back. With every piece in use the simulator waits for one: memory stays
+    bounded."""
 
     def __init__(self, cfg, K: int, m: Mission):
         folder = Path(cfg.dir) if cfg.dir else Path(tempfile.mkdtemp(prefix="encircle-log-"))
@@ -120,35 +129,42 @@ class StreamLog:
         self.m, self.K, self.fmt = m, K, cfg.format
         N, M = m.n, len(m.targets)
         self.B = max(1, min(K, PIECE_ROWS // max(1, N)))
-        self.buf = alloc_log(self.B, N, M)
         self.labels = Labels(m)
         self.writers = {name: TableWriter(folder, name, self.fmt) for name in LOG_TABLES}
         self.reduced: dict[str, Any] = {"metrics": MetricsReducer(m), "pairs": PairMinima(m)}
         if getattr(cfg, "plots", True) or getattr(cfg, "animation", True):
             self.reduced["figures"] = FigureReducer(m, K)
-        self.r0 = 0  # first record in the buffer
+        self.r0 = 0  # first record in the current piece
         self.n = 0  # records written so far
         self.closed = False
+        self.writer_cpu_s = 0.0  # CPU time of the writer thread (rows, encoding, reducers)
         self._error: BaseException | None = None
-        self._jobs: queue.Queue | None = None
-        self._thread: threading.Thread | None = None
-        if self.fmt == "parquet":  # row groups are encoded and compressed beside the simulation
-            self._jobs = queue.Queue(maxsize=1)  # at most one piece waiting: memory stays bounded
-            self._thread = threading.Thread(target=self._work, name="encircle-tables", daemon=True)
-            self._thread.start()
+        self._free: queue.Queue = queue.Queue()
+        for _ in range(min(BUFFERS, -(-K // self.B) if K else 1)):
+            self._free.put(alloc_log(self.B, N, M))
+        self._buf: SimLog | None = None
+        self._jobs: queue.Queue = queue.Queue()
+        self._thread: threading.Thread | None = threading.Thread(target=self._work, name="encircle-tables", daemon=True)
+        self._thread.start()
 
     def _work(self) -> None:
-        assert self._jobs is not None
         while True:
             job = self._jobs.get()
             if job is None:
                 return
+            r0, n, buf = job
+            c0 = time.thread_time()
             if self._error is None:
                 try:
-                    for name, tb in job:
-                        self.writers[name].write_arrow(tb)
+                    piece = buf.slice(0, n)
+                    for name, cols in record_pieces(piece, self.m, self.labels).items():
+                        self.writers[name].write(cols)
+                    for red in self.reduced.values():
+                        red.update(r0, piece)
                 except BaseException as exc:  # raised again in the simulator's thread
                     self._error = exc
+            self.writer_cpu_s += time.thread_time() - c0
+            self._free.put(buf)
 
     def _raise(self) -> None:
         if self._error is not None:
@@ -163,32 +179,28 @@ class StreamLog:
         return [w.path for w in self.writers.values()]
 
     def write(self, r: int, **row) -> None:
+        """Record r (records come in order)."""
         b = r - self.r0
         if not 0 <= b < self.B:
             raise IndexError(f"record {r}: the stream log takes records in order (next {self.r0 + self.B})")
-        self.buf.write(b, **row)
+        if self._buf is None:
+            self._raise()
+            self._buf = self._free.get()
+        self._buf.write(b, **row)
         self.n = max(self.n, r + 1)
         if b + 1 == self.B:
             self._flush(self.B)
 
     def _flush(self, n: int) -> None:
-        if n <= 0:
+        if n <= 0 or self._buf is None:
             return
-        piece = self.buf.slice(0, n)
-        cols = record_pieces(piece, self.m, self.labels)
-        if self._jobs is not None:
-            self._raise()
-            tables = [(name, self.writers[name].table(c)) for name, c in cols.items()]
-            self._jobs.put([(name, tb) for name, tb in tables if tb is not None])
-        else:
-            for name, c in cols.items():
-                self.writers[name].write(c)
-        for red in self.reduced.values():
-            red.update(self.r0, piece)
+        self._raise()
+        self._jobs.put((self.r0, n, self._buf))
+        self._buf = None
         self.r0 += n
 
     def _stop(self) -> None:
-        if self._thread is not None and self._jobs is not None:
+        if self._thread is not None:
             self._jobs.put(None)
             self._thread.join()
             self._thread = None

@@ -112,10 +112,15 @@ def _schema(cols: list[Column]):
 
 
 def _on_grid(x: np.ndarray, step: float) -> np.ndarray:
+    """``round(x / step) · step`` as float32 (``step`` a power of two: ``x · (1/step)`` is ``x / step``
+    to the bit), in one scratch array."""
     x = np.asarray(x, dtype=np.float64)
     if step > 0:
         with np.errstate(invalid="ignore", over="ignore"):
-            x = np.round(x / step) * step
+            y = np.multiply(x, 1.0 / step) if np.log2(step).is_integer() else np.divide(x, step)
+            np.rint(y, out=y)
+            y *= step
+        x = y
     return x.astype(np.float32)
 
 
