@@ -48,3 +48,38 @@ def no_network():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# ---------------------------------------------------------------------------------------------- pytest-xdist
+# scripts/test.sh runs the suite in a few worker processes (pytest-xdist, ``--dist loadgroup``): most of the
+# wall time is real-time missions that wait on the clock, not on a core. Every test keeps its module's
+# worker (module-scoped fixtures such as the shared SITL flight run once), except the docs' code blocks,
+# which are grouped per page (a page's blocks share a scratch folder and run in page order). The modules
+# that take longest go first, so that no long one starts last.
+_FIRST = (
+    "test_sitl.py",
+    "test_swarm_mqtt.py",
+    "test_kernels_parallel.py",
+    "test_runner_bench.py",
+    "test_perception_loop.py",
+    "test_web.py",
+    "test_swarm_faults.py",
+    "test_recon.py",
+    "test_safety_mqtt.py",
+)
+
+
+def _group(item) -> str:
+    path = item.path.name
+    if path == "test_docs.py" and item.originalname == "test_code_block":
+        return "docs:" + item.callspec.id.split(":")[0]
+    return str(item.path)
+
+
+def pytest_collection_modifyitems(config, items):
+    if not getattr(config.option, "numprocesses", None):
+        return
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    rank = {name: k for k, name in enumerate(_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(_FIRST)))  # stable: each module keeps its order
