@@ -228,3 +228,63 @@ def test_barrier_command_stays_within_a_max():
     far = bb._within_a_max(np.array([[7.0, 0.0, 0.0]]), np.array([True]), np.array([0, 1]), n[:1], np.array([7.0]))
     np.testing.assert_allclose(far[0], [7.0, 0.0, 0.0])  # u0 itself is beyond a_max: kept, counted
     assert bb.infeasible == 1
+
+
+class _Capture(BrakingBarrier):
+    """Records the row stage's output (the agents to project and their rows) instead of projecting."""
+
+    def _project_active(self, u, active, offsets, n, b):
+        self.got = (np.asarray(active), np.asarray(offsets), np.asarray(n), np.asarray(b))
+        return super()._project_active(u, active, offsets, n, b)
+
+
+def _rows_by_agent(got):
+    active, offsets, n, b = got
+    out = {}
+    for q, a in enumerate(active):
+        rows = np.column_stack([n[offsets[q] : offsets[q + 1]], b[offsets[q] : offsets[q + 1]]])
+        out[int(a)] = rows[np.lexsort(rows.T[::-1])]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_numba_rows_kernel_builds_the_numpy_rows(seed):
+    """The numba row stage (pair search, rows and their test in one pass, ``kernels/barrier.py``) finds
+    the same agents to project with the same rows (to 1e-9) as the numpy path, and the same counters, on
+    random dense states: grids 1.6–3 m apart, speeds up to 3 m/s, a coincident pair with and one without
+    a relative velocity, agents inside Rs whose rows contradict each other."""
+    pytest.importorskip("numba")
+    from encircle.kernels.barrier import barrier_rows_kernel
+
+    rng = np.random.default_rng(100 + seed)
+    pos, vel, u = _rand_states(rng, 150, rng.uniform(1.6, 3.0), rng.uniform(0.3, 3.0))
+    pos[1] = pos[0]
+    pos[3], vel[3] = pos[2], vel[2]
+    ref, fast = _Capture(PRM), _Capture(PRM, rows_kernel=barrier_rows_kernel)
+    ref.swarm(u, pos, vel)
+    fast.swarm(u, pos, vel)
+    r_ref, r_fast = _rows_by_agent(ref.got), _rows_by_agent(fast.got)
+    assert sorted(r_fast) == sorted(r_ref) and len(r_ref) > 0
+    for a in r_ref:
+        np.testing.assert_allclose(r_fast[a], r_ref[a], rtol=0, atol=1e-9)
+    assert fast.rows == ref.rows > 0
+    assert fast.last_min_h == pytest.approx(ref.last_min_h, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_numba_rows_kernel_gives_the_numpy_commands(seed):
+    """With the numba row stage the layer's commands equal the numpy path's to 1e-9, period after period,
+    on dense moving states (mostly the exact projection; where an agent's rows contradict, both paths hand
+    the same rows, possibly in another order, to the same OSQP fallback)."""
+    pytest.importorskip("numba")
+    from encircle.kernels.barrier import barrier_rows_kernel
+
+    rng = np.random.default_rng(200 + seed)
+    pos, vel, u = _rand_states(rng, 150, 3.0, 0.8)
+    ref, fast = BrakingBarrier(PRM), BrakingBarrier(PRM, rows_kernel=barrier_rows_kernel)
+    for _ in range(4):
+        u_ref, u_fast = ref.swarm(u, pos, vel), fast.swarm(u, pos, vel)
+        np.testing.assert_allclose(u_fast, u_ref, rtol=0, atol=1e-9)
+        pos, vel = pos + 0.05 * vel, vel + 0.05 * u_ref
+    assert fast.counters() == ref.counters()
+    assert ref.counters()["safety_interventions"] > 0

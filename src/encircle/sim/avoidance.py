@@ -99,7 +99,7 @@ def make_safety_filter(scn) -> AvoidanceFilter | None:
         a_max=scn.vehicle.max_accel_mps2,
     )
     if scn.avoidance.backend == "numba":
-        from encircle.kernels import fast_pairs_within
+        from encircle.kernels.barrier import barrier_rows_kernel
 
-        return BrakingBarrier(prm, fast_pairs_within)
+        return BrakingBarrier(prm, rows_kernel=barrier_rows_kernel)
     return BrakingBarrier(prm)

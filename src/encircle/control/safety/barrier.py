@@ -112,7 +112,9 @@ def barrier_rows(dp: np.ndarray, dv: np.ndarray, prm: BarrierParams) -> tuple[np
     phi = np.where(steep, g * np.sqrt(4.0 * a / g0), root)
     dphi = np.where(steep, np.sqrt(4.0 * a / g0), 2.0 * a / root)
     h = phi + ddot_l
-    curv = (np.einsum("ij,ij->i", dv, dv) - ddot * ddot) / d_safe
+    # the tangential part |Δv|² − ḋ² over d; 0 for a coincident pair (n ∥ Δv there, and the difference
+    # over d = 1e-9 would only amplify rounding)
+    curv = np.where(zero, 0.0, (np.einsum("ij,ij->i", dv, dv) - ddot * ddot) / d_safe)
     lb = (-prm.gamma * h - dphi * ddot) / (1.0 + prm.lag * dphi) - curv
     return n, 0.5 * lb, h
 
@@ -132,10 +134,12 @@ class BrakingBarrier(AvoidanceFilter):
         prm: BarrierParams,
         pairs_within: Callable[[np.ndarray, float], np.ndarray] | None = None,
         project: Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]] = project_agents,
+        rows_kernel: Callable[..., tuple] | None = None,
     ):
         self.prm = prm
         self._pairs_within = pairs_within
         self._project = project
+        self._rows_kernel = rows_kernel
         # compile (or load from numba's cache) now, not at the first intervention: an agent process in
         # lockstep must not stall mid-mission
         project(np.zeros((1, 3)), np.array([0, 1], dtype=np.int64), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), prm.tol)
@@ -156,6 +160,17 @@ class BrakingBarrier(AvoidanceFilter):
             return np.array(u_nom, dtype=float, copy=True)
         speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
         radius = float(barrier_range(2.0 * speed.max() + 2.0 * self.prm.a_max * self.prm.period, self.prm))
+        if self._rows_kernel is not None:  # numba: pair search, rows and their test in one pass
+            u = np.array(u_nom, dtype=float, copy=True)
+            p = self.prm
+            active, offsets, n, b, n_rows, min_h = self._rows_kernel(
+                np.ascontiguousarray(pos), np.ascontiguousarray(vel), np.ascontiguousarray(u), radius,
+                p.Rs, p.a_brake, p.lag, p.period, p.a_max, p.a_lag, p.gamma, p.min_gap, p.tol,
+            )  # fmt: skip
+            if n_rows:
+                self.rows += int(n_rows)
+                self.last_min_h = float(min_h)
+            return self._project_active(u, active, offsets, n, b)
         if self._pairs_within is not None:
             pairs = np.asarray(self._pairs_within(pos, radius), dtype=np.intp).reshape(-1, 2)
         else:
@@ -200,22 +215,24 @@ class BrakingBarrier(AvoidanceFilter):
         sel = sel[np.argsort(recv[sel], kind="stable")]
         row_agent = np.searchsorted(active, recv[sel])
         offsets = np.searchsorted(row_agent, np.arange(len(active) + 1))
-        u_act, ok, _ = self._project(
-            np.ascontiguousarray(u[active]),
-            offsets.astype(np.int64),
-            np.ascontiguousarray(n[sel]),
-            np.ascontiguousarray(b[sel]),
-            prm.tol,
-        )
+        return self._project_active(u, active, offsets.astype(np.int64), n[sel], b[sel])
+
+    def _project_active(self, u, active, offsets, n, b):
+        """``u`` with the agents ``active`` (those with a violated row; their rows ``n[offsets[a]:offsets[a +
+        1]]``, ``b``) projected onto their rows: exactly, else the L1-penalized QP, then within ``a_max``."""
+        if len(active) == 0:
+            return u
+        prm = self.prm
+        n, b = np.ascontiguousarray(n), np.ascontiguousarray(b)
+        u_act, ok, _ = self._project(np.ascontiguousarray(u[active]), offsets, n, b, prm.tol)
         if not ok.all():  # rows that contradict each other: the L1-penalized QP (OSQP) for those agents
             hard = np.flatnonzero(~ok)
+            row_agent = np.repeat(np.arange(len(active)), np.diff(offsets))
             rows = np.isin(row_agent, hard)
-            u_hard, used_slack = _solve_blocks(
-                u[active[hard]], np.searchsorted(hard, row_agent[rows]), n[sel][rows], b[sel][rows], prm
-            )
+            u_hard, used_slack = _solve_blocks(u[active[hard]], np.searchsorted(hard, row_agent[rows]), n[rows], b[rows], prm)
             u_act[hard] = u_hard
             self.infeasible += int(used_slack.sum())
-        u_act = self._within_a_max(u_act, ok, offsets, n[sel], b[sel])
+        u_act = self._within_a_max(u_act, ok, offsets, n, b)
         u[active] = u_act
         self.interventions += len(active)
         return u
