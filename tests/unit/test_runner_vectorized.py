@@ -134,3 +134,55 @@ def test_slot_book_takes_the_state_list_an_agent_process_passes():
         fb = b.offsets(t, [tr.state(t) for tr in m.targets], m.start_pos)
         np.testing.assert_array_equal(fa.p, fb.p)
         np.testing.assert_array_equal(fa.a, fb.a)
+
+
+def _rows_per_row(log, m, alive):
+    """sim/recorded.py's row loop as it was: a TargetSet and a tracking error per row (the reference)."""
+    from encircle.sim.distances import nearest_and_close_pairs
+    from encircle.sim.targets import TargetTruth
+
+    book, tgt = SlotBook(m), np.where(m.target_of >= 0, m.target_of, 0)
+    Rs, contact = m.scenario.avoidance.Rs_m, m.scenario.metrics.contact_distance_m
+    out, n = {k: np.array(getattr(log, k)) for k in ("slot", "target_pos", "target_vel", "phase", "track_err", "nn_dist")}, [0, 0]
+    for k, t in enumerate(log.t):
+        truth = TargetTruth.at(m.targets, float(t))
+        pos = log.pos[k]
+        slot = truth.p[tgt] + book.offsets(t, truth.states, m.start_pos if k == 0 else pos).p
+        slot[~m.hunter] = np.nan
+        out["slot"][k], out["target_pos"][k], out["target_vel"][k], out["phase"][k] = slot, truth.p, truth.v, book.phase
+        err = np.hypot(pos[:, 0] - slot[:, 0], pos[:, 1] - slot[:, 1])
+        err[~alive[k]] = np.nan
+        out["track_err"][k] = err
+        live = np.nonzero(alive[k])[0]
+        if len(live) > 1:
+            nn, _, n1, n2 = nearest_and_close_pairs(pos[live], Rs, contact)
+            out["nn_dist"][k, live] = nn
+            n[0], n[1] = n[0] + n1, n[1] + n2
+    return out, n
+
+
+def test_recorded_rows_are_the_per_row_loops_numbers():
+    """A recording's rows (sim/recorded.py ``_slots_and_distances``: one TargetSet, errors in one pass) and
+    a run folder's phases (``SlotBook.phases_at``) are those of the per-row code they replace."""
+    import copy
+
+    from encircle.sim.recorded import _slots_and_distances
+    from encircle.sim.runner import simulate
+
+    res = simulate(load_scenario_dict(swarm_scenario(60, groups=3, duration_s=4.0, two_phases=True, backend="numpy")))
+    m = res.mission
+    log = copy.deepcopy(res.log)
+    K, N = log.pos.shape[:2]
+    alive = np.ones((K, N), bool)
+    alive[K // 2 :, 1] = False  # an agent lost half-way
+    for k in ("slot", "target_pos", "target_vel", "track_err", "nn_dist"):
+        getattr(log, k)[...] = np.nan if k != "nn_dist" else np.inf
+    ref, n_ref = _rows_per_row(log, m, alive)
+    got = _slots_and_distances(log, m, alive)
+    for k, v in ref.items():
+        np.testing.assert_array_equal(getattr(log, k), v, err_msg=k)
+    assert list(got[2:]) == n_ref
+    t = np.concatenate([log.t, [0.0, 1.9999999999, 2.0, 1e6]])
+    book = SlotBook(m)
+    np.testing.assert_array_equal(book.phases_at(t), [book.phase_at(float(x)) for x in t])
+    assert len(set(book.phases_at(log.t).tolist())) == len(m.scenario.phases) > 1

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -22,7 +24,7 @@ class PairCandidates:
 
     def __init__(self, radius: float):
         self.radius = float(radius)
-        self._verlet = None
+        self._verlet: Any = None  # encircle.kernels.fast.VerletPairs once used (numba is optional)
 
     @property
     def version(self) -> int | None:

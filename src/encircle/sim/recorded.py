@@ -24,7 +24,7 @@ from encircle.sim.distances import nearest_and_close_pairs
 from encircle.sim.log import SimLog, SimResult
 from encircle.sim.mission import build_mission
 from encircle.sim.slots import SlotBook
-from encircle.sim.targets import TargetTruth
+from encircle.sim.targets import TargetSet
 
 
 def _fill_gaps(x: np.ndarray, have: np.ndarray, last: int) -> None:
@@ -101,21 +101,21 @@ def _fill_rows(log: SimLog, have: np.ndarray, start_pos: np.ndarray) -> np.ndarr
 
 def _slots_and_distances(log: SimLog, m, alive: np.ndarray) -> tuple[float, tuple[int, int], int, int]:
     """Slots, tracking errors and nearest distances per row (the simulator's definitions, live agents
-    only); returns the closest pair and the pair-periods below Rs and the contact distance."""
+    only); returns the closest pair and the pair-periods below Rs and the contact distance. The targets
+    are one :class:`~encircle.sim.targets.TargetSet` for the whole recording (not one per row) and the
+    tracking errors one pass over all rows."""
     scn, book = m.scenario, SlotBook(m)
+    targets = TargetSet(m.targets)
     tgt_idx = np.where(m.target_of >= 0, m.target_of, 0)
     Rs, contact = scn.avoidance.Rs_m, scn.metrics.contact_distance_m
     min_d, min_pair, n_rs, n_contact = np.inf, (-1, -1), 0, 0
     for k, t in enumerate(log.t):
-        truth = TargetTruth.at(m.targets, float(t))
+        truth = targets.at(float(t))  # no remembered heading: what TargetTruth.at gave per row
         pos = log.pos[k]
-        slot = truth.p[tgt_idx] + book.offsets(t, truth.states, m.start_pos if k == 0 else pos).p
+        slot = truth.p[tgt_idx] + book.offsets(t, truth.p, m.start_pos if k == 0 else pos).p
         slot[~m.hunter] = np.nan
         log.slot[k], log.target_pos[k], log.target_vel[k], log.phase[k] = slot, truth.p, truth.v, book.phase
-        err = np.hypot(pos[:, 0] - slot[:, 0], pos[:, 1] - slot[:, 1])
-        err[~alive[k]] = np.nan
-        log.track_err[k] = err
-        live = np.nonzero(alive[k])[0]
+        live = np.flatnonzero(alive[k])
         if len(live) > 1:
             nn, nb, n1, n2 = nearest_and_close_pairs(pos[live], Rs, contact)
             log.nn_dist[k, live] = nn
@@ -123,6 +123,9 @@ def _slots_and_distances(log: SimLog, m, alive: np.ndarray) -> tuple[float, tupl
             if nn[j] < min_d:
                 min_d, min_pair = float(nn[j]), (int(live[j]), int(live[nb[j]]))
             n_rs, n_contact = n_rs + n1, n_contact + n2
+    err = np.hypot(log.pos[:, :, 0] - log.slot[:, :, 0], log.pos[:, :, 1] - log.slot[:, :, 1])
+    err[~alive] = np.nan
+    log.track_err[:] = err
     return min_d, min_pair, n_rs, n_contact
 
 
@@ -223,7 +226,7 @@ def result_from_dir(folder: str | Path) -> SimResult:
         target_vel=np.zeros((K, M, 3)),
         track_err=np.full((K, N), np.nan),
         nn_dist=np.full((K, N), np.inf),
-        phase=np.array([SlotBook(m).phase_at(float(x)) for x in t], np.int32),
+        phase=SlotBook(m).phases_at(t),
         limited=np.zeros((K, N), np.int8),
     )
     for name, cols in (

@@ -80,6 +80,11 @@ class SlotBook:
         """Index of the phase in force at t."""
         return max(int(np.searchsorted(self._starts, t + 1e-9, side="right")) - 1, 0)
 
+    def phases_at(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`phase_at` of every time in ``t`` ``(K,)``, as int32."""
+        t = np.asarray(t, dtype=float)
+        return np.maximum(np.searchsorted(self._starts, t + 1e-9, side="right") - 1, 0).astype(np.int32)
+
     def speed_cap(self) -> float | None:
         """The current phase's speed cap (m/s), ``None`` where the phase sets none."""
         return self.m.scenario.phases[self.phase].speed_cap_mps
