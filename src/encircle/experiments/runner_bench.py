@@ -89,6 +89,7 @@ def time_simulate(n: int, duration_s: float, threads: int) -> dict:
         "control_s": tm.get("control", float("nan")),
         "vehicle_s": tm.get("vehicle", float("nan")),
         "distance_s": tm.get("distance", float("nan")),
+        "writer_cpu_s": tm.get("writer_cpu", 0.0),  # a streamed log's writer thread (beside the run, not in it)
         "min_distance_m": res.min_distance_m,
     }
 
@@ -236,7 +237,8 @@ def format_runner_row(r: dict) -> str:
     t = r["threads"]
     s = (
         f"N={r['N']:>7} groups={r['groups']:>5}: simulate {r['simulate_per_sim_s']:.4g} s/sim-s "
-        f"(kernels {r['in_run_kernels_per_sim_s']:.3g}, distance {r['distance_per_sim_s']:.3g}, rest {r['rest_per_sim_s']:.3g}) | "
+        f"(kernels {r['in_run_kernels_per_sim_s']:.3g}, distance {r['distance_per_sim_s']:.3g}, rest {r['rest_per_sim_s']:.3g}; "
+        f"writer thread CPU {r.get('writer_cpu_s', 0.0) / r['duration_s']:.3g}) | "
         f"kernels alone {r['kernel_per_sim_s']:.4g} s/sim-s → ×{r['simulate_over_kernel']:.2f} "
         f"(× its own kernel time {r['simulate_over_in_run_kernels']:.2f}) | "
         f"period {r['kernel_1t_ms']:.3g} ms 1 thread, {r[f'kernel_{t}t_ms']:.3g} ms {t} threads (×{r['threads_speedup']:.2f})"
