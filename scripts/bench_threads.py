@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="the multi-thread count")
     ap.add_argument("--budget", type=float, default=3.0, help="seconds per harness timing")
     ap.add_argument("--tol", type=float, default=1e-9, help="largest absolute difference allowed between the runs")
+    ap.add_argument(
+        "--law", choices=("default", "paper"), default="default", help="swarm_scenario's law (paper: no safety layer)"
+    )
     a = ap.parse_args(argv)
     if a.alternations < 3:
         ap.error("--alternations: at least 3")
@@ -73,13 +76,13 @@ def main(argv: list[str] | None = None) -> int:
     from encircle.sim.mission import build_mission
 
     warmup(parallel=True)
-    raw = swarm_scenario(a.n, duration_s=a.duration)
+    raw = swarm_scenario(a.n, duration_s=a.duration, law=a.law)
     raw["log"] = {**raw.get("log", {}), "store": "memory"}  # the arrays to compare
     scn = load_scenario_dict(raw)
     m = build_mission(scn)
     print(
         f"N = {a.n} ({m.n} agents, {len(m.groups)} groups), {a.duration:g} s = {round(a.duration / scn.control.period_s)} periods "
-        f"per run; 1 vs {a.threads} threads, {a.alternations} alternations; PARALLEL_MIN_N = {PARALLEL_MIN_N}; "
+        f"per run, law {a.law}; 1 vs {a.threads} threads, {a.alternations} alternations; PARALLEL_MIN_N = {PARALLEL_MIN_N}; "
         f"load {os.getloadavg()[0]:.2f} at the start",
         flush=True,
     )

@@ -55,12 +55,20 @@ def bench_cmd(
     no_outputs: bool = typer.Option(
         False, "--no-outputs", help="--runner: the encircle run child stops before writing the time series (metrics.json only)"
     ),
+    runner_law: str = typer.Option(
+        "default",
+        "--runner-law",
+        help="--runner: default (safety layer and deadlock resolution on, as a user's scenario) or paper (both off: "
+        "the law the kernels-alone figures time)",
+    ),
 ):
     """Time one 20 Hz period (law + dynamics), the law alone and the pair force alone, numpy vs numba, single
     thread; with --runner, whole scenarios through simulate() and encircle run."""
     if runner:
         from encircle.experiments import runner_bench as RB
 
+        if runner_law not in ("default", "paper"):
+            raise typer.BadParameter("default or paper", param_hint="--runner-law")
         rns = _ns(n) if n else (RB.FULL_RUNNER_NS if full else RB.QUICK_RUNNER_NS)
         res = RB.run_runner_bench(
             rns,
@@ -72,6 +80,7 @@ def bench_cmd(
             peers_dir=peers_dir,
             work=out / "runs",
             log=lambda s: typer.echo(s, err=True),
+            law=runner_law,
         )
         files = RB.write_runner_bench(res, out)
         typer.echo((out / "runner.md").read_text())

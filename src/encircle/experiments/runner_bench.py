@@ -60,7 +60,7 @@ def kernel_only(n: int, threads: int, budget_s: float = 3.0) -> tuple[float, flo
     return float(r["full_s"]), float(r["full_mean_s"])
 
 
-def time_simulate(n: int, duration_s: float, threads: int) -> dict:
+def time_simulate(n: int, duration_s: float, threads: int, law: str = "default") -> dict:
     """One ``simulate()`` of the N-hunter scenario: wall time, setup, and the in-run breakdown."""
     import numba
 
@@ -70,7 +70,7 @@ def time_simulate(n: int, duration_s: float, threads: int) -> dict:
     from encircle.sim.runner import simulate
 
     t0 = time.perf_counter()
-    scn = load_scenario_dict(swarm_scenario(n, duration_s=duration_s))
+    scn = load_scenario_dict(swarm_scenario(n, duration_s=duration_s, law=law))
     m = build_mission(scn)
     setup = time.perf_counter() - t0
     old = numba.get_num_threads()
@@ -109,7 +109,9 @@ if plan_run(scn, out).store == "disk":
 """
 
 
-def time_cli_run(n: int, duration_s: float, work: Path, timeout_s: float = 3600.0, outputs: bool = True) -> dict:
+def time_cli_run(
+    n: int, duration_s: float, work: Path, timeout_s: float = 3600.0, outputs: bool = True, law: str = "default"
+) -> dict:
     """``encircle run`` of the N-hunter scenario (a YAML file) in a child process, outputs written without
     figures or animation: wall time, the simulation's wall time (``metrics.json``), output size, peak RSS
     (``wait4``). ``outputs=False``: the same child up to the outputs (:data:`_NO_OUTPUTS`), for sizes whose
@@ -118,7 +120,7 @@ def time_cli_run(n: int, duration_s: float, work: Path, timeout_s: float = 3600.
 
     work.mkdir(parents=True, exist_ok=True)
     scn_path = work / f"swarm-{n}.yaml"
-    scn_path.write_text(json.dumps(swarm_scenario(n, duration_s=duration_s), separators=(",", ":")))  # JSON is YAML
+    scn_path.write_text(json.dumps(swarm_scenario(n, duration_s=duration_s, law=law), separators=(",", ":")))  # JSON is YAML
     out = work / f"run-{n}"
     if outputs:
         cmd = [sys.executable, "-m", "encircle.cli.main", "run", str(scn_path), "--out", str(out), "--no-plots", "--no-animation"]
@@ -186,9 +188,12 @@ def run_runner_bench(
     work: Path | None = None,
     log: Callable[[str], None] | None = None,
     budget_s: float = 3.0,
+    law: str = "default",
 ) -> dict:
     """The runner table (see the module docstring); ``cli_max_n``: ``encircle run`` only up to this N;
-    ``outputs=False``: the child stops before the outputs; ``budget_s``: seconds per kernel-only timing."""
+    ``outputs=False``: the child stops before the outputs; ``budget_s``: seconds per kernel-only timing;
+    ``law``: the scenarios' law (:func:`~encircle.experiments.swarm_scenario.swarm_scenario`: ``default``
+    with the safety layer and deadlock resolution, ``paper`` without them, as the harness's kernels)."""
     from encircle.experiments.bench import machine_info
     from encircle.kernels import warmup
 
@@ -200,7 +205,7 @@ def run_runner_bench(
         row: dict = {"N": n, "groups": max(1, n // 20), "duration_s": duration_s, "threads": threads}
         (k1, _), (kt, kt_mean) = kernel_only(n, 1, budget_s), kernel_only(n, threads, budget_s)
         row.update({"kernel_1t_ms": 1e3 * k1, f"kernel_{threads}t_ms": 1e3 * kt, "threads_speedup": k1 / kt})
-        s = time_simulate(n, duration_s, threads)
+        s = time_simulate(n, duration_s, threads, law)
         K = s["periods"]
         rest = s["simulate_s"] - s["control_s"] - s["vehicle_s"] - s["distance_s"]
         row.update(s)
@@ -216,7 +221,7 @@ def run_runner_bench(
             }
         )
         if cli and (cli_max_n is None or n <= cli_max_n):
-            c = time_cli_run(n, duration_s, work, outputs=outputs)
+            c = time_cli_run(n, duration_s, work, outputs=outputs, law=law)
             row.update(c)
             if "cli_s" in c:
                 row["cli_per_sim_s"] = c["cli_s"] / duration_s
@@ -230,7 +235,7 @@ def run_runner_bench(
         rows.append(row)
         if log:
             log(format_runner_row(row))
-    return {"rows": rows, "machine": machine_info(), "duration_s": duration_s, "threads": threads}
+    return {"rows": rows, "machine": machine_info(), "duration_s": duration_s, "threads": threads, "law": law}
 
 
 def format_runner_row(r: dict) -> str:
@@ -307,7 +312,8 @@ def write_runner_bench(res: dict, out_dir: Path) -> list[Path]:
     (out_dir / "runner.json").write_text(json.dumps(res, indent=2))
     m = res["machine"]
     md = [
-        f"# encircle bench --runner ({res['duration_s']:g} s simulated per N, groups of 20 hunters, one moving target each)",
+        f"# encircle bench --runner ({res['duration_s']:g} s simulated per N, groups of 20 hunters, one moving target each; "
+        f"law: {res.get('law', 'default')})",
         "",
         f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs, load {m['loadavg_1m']}; numba threads {res['threads']}; {m['date_utc']}",
         "",

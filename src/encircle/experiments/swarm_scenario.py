@@ -27,9 +27,14 @@ def swarm_scenario(
     target_spacing_m: float = 60.0,
     backend: str = "numba",
     two_phases: bool = False,
+    law: str = "default",
 ) -> dict:
     """The raw scenario mapping (``load_scenario_dict`` validates it) of ``n`` hunters in ``groups``
-    groups (default: groups of 20, at least one); groups differ in size by at most one."""
+    groups (default: groups of 20, at least one); groups differ in size by at most one. ``law``: ``default``
+    (the scenario format's defaults: safety layer and deadlock resolution on) or ``paper`` (``avoidance.safety:
+    none``, deadlock resolution off: the paper's law, which the bench harness's kernels time)."""
+    if law not in ("default", "paper"):
+        raise ValueError(f"swarm_scenario: law must be default or paper, not {law!r}")
     G = max(1, n // 20) if groups is None else int(groups)
     if not 1 <= G <= n:
         raise ValueError(f"swarm_scenario: groups must be 1 .. n ({G} for n = {n})")
@@ -77,7 +82,8 @@ def swarm_scenario(
         "seed": seed,
         "duration_s": float(duration_s),
         "vehicle": {"model": "rigid_body", "backend": backend},
-        "avoidance": {"method": "hooke", "form": "paper", "Rc_m": 2.2, "Rs_m": 1.3, "backend": backend},
+        "avoidance": {"method": "hooke", "form": "paper", "Rc_m": 2.2, "Rs_m": 1.3, "backend": backend}
+        | ({"safety": "none", "deadlock": {"enabled": False}} if law == "paper" else {}),
         "control": {"gains": {"eta": 1.0}},
         "targets": targets,
         "agents": agents,
