@@ -196,3 +196,31 @@ def test_the_pair_sort_is_lexsort():
 
     ref = pairs_within(pos, 2.2)  # the k-d tree's pairs, in its order
     np.testing.assert_array_equal(KF.fast_pairs_within(pos, 2.2), ref[np.lexsort((ref[:, 1], ref[:, 0]))])
+
+
+def test_output_kernels_are_the_numpy_expressions():
+    """kernels/outputs.py: the Parquet grid and the per-pair minima update give numpy's numbers to the bit."""
+    from encircle.kernels import outputs as O
+    from encircle.sim.tables import ANGLE_STEP, LENGTH_STEP
+
+    rng = np.random.default_rng(9)
+    x = rng.normal(0, 300, (200_000, 3))[:, 1]  # strided, as the columns of a (rows, 3) block
+    x[::97], x[5], x[6], x[7] = np.nan, 1e300, -np.inf, 0.5 * LENGTH_STEP  # a tie rounds to even
+    for step in (LENGTH_STEP, ANGLE_STEP):
+        with np.errstate(all="ignore"):
+            want = (np.round(x / step) * step).astype(np.float32)
+        np.testing.assert_array_equal(O.grid_f32(x, 1.0 / step, step), want)
+    P = rng.normal(0, 20, (5000, 3))
+    pairs = np.unique(np.sort(rng.integers(0, 5000, (40_000, 2)), axis=1), axis=0)
+    pairs = pairs[pairs[:, 0] < pairs[:, 1]]
+    at = rng.permutation(len(pairs))
+    D0, T0 = rng.uniform(0, 40, len(pairs)), np.zeros(len(pairs))
+    D0[::5] = np.inf
+    D, T = D0.copy(), T0.copy()
+    O.pair_minima_update(P, pairs, at, D, T, 25.0, 3.5)
+    d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+    closer = (d <= 25.0) & (d < D0[at])
+    D0[at[closer]], T0[at[closer]] = d[closer], 3.5
+    assert closer.sum() > 1000
+    np.testing.assert_array_equal(D, D0)
+    np.testing.assert_array_equal(T, T0)

@@ -22,6 +22,15 @@ if TYPE_CHECKING:
     from encircle.sim.mission import Mission
 
 
+def _pair_minima_kernel():
+    """:func:`encircle.kernels.outputs.pair_minima_update`, or None without numba (imported on first use)."""
+    try:
+        from encircle.kernels.outputs import pair_minima_update
+    except ImportError:  # pragma: no cover - numba not installed
+        return None
+    return pair_minima_update
+
+
 def _fin(x):
     return None if x is None or not np.isfinite(x) else float(x)
 
@@ -223,6 +232,10 @@ class PairMinima:
 
     def _update_listed(self, t: float, P: np.ndarray, pairs: np.ndarray) -> None:
         """:meth:`add` for the pairs of the registered list: no search, no insertion."""
+        kernel = _pair_minima_kernel()
+        if kernel is not None:  # one pass (encircle.kernels.outputs), the same numbers
+            kernel(np.ascontiguousarray(P), pairs, self._at, self.d, self.t, float(self.radius), t)
+            return
         d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
         closer = (d <= self.radius) & (d < self.d[self._at])  # strictly: the earliest time of the minimum stays
         at = self._at[closer]

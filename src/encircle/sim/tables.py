@@ -116,12 +116,21 @@ def _on_grid(x: np.ndarray, step: float) -> np.ndarray:
     to the bit), in one scratch array."""
     x = np.asarray(x, dtype=np.float64)
     if step > 0:
+        exact = np.log2(step).is_integer()
+        if exact and x.ndim == 1 and len(x) >= 4096:
+            try:
+                from encircle.kernels.outputs import grid_f32
+            except ImportError:  # pragma: no cover - numba not installed
+                pass
+            else:
+                return grid_f32(x, 1.0 / step, step)  # one pass (the writer thread's work per record)
         with np.errstate(invalid="ignore", over="ignore"):
-            y = np.multiply(x, 1.0 / step) if np.log2(step).is_integer() else np.divide(x, step)
+            y = np.multiply(x, 1.0 / step) if exact else np.divide(x, step)
             np.rint(y, out=y)
             y *= step
         x = y
-    return x.astype(np.float32)
+    with np.errstate(over="ignore"):
+        return x.astype(np.float32)
 
 
 class TableWriter:
