@@ -153,3 +153,50 @@ def test_yolo_path_group_encircles(yolo_run):
     assert g2["encirclement_time_s"] is not None
     assert g2["mean_tracking_error_m"] <= 0.2960  # the paper's best (Table 3)
     assert mt["collisions"] == 0
+
+
+def test_single_process_formation_turns_by_the_estimated_heading_only(monkeypatch):
+    """Issue 14: with perception on, the law's formation behind a target turns by the heading estimated
+    from the estimates (HeadingEstimator), never by the true heading; the metrics' slots keep the truth
+    (true position + offsets turned by the true heading). Fails if the law is handed the true heading."""
+    import encircle.sim.runner as R
+
+    traj = {"type": "smooth_random", "start_m": [0, 0], "mean_velocity_mps": [0.6, 0], "wander_speed_mps": 0.25, "seed": 5}
+    scn = _one_target(NOISELESS, duration=8.0, traj=traj).model_copy()
+    rows: list = []
+    refs_call, step = R.References.__call__, R.command_step
+
+    def spy_refs(self, k, t, state, truth, p_meas):
+        out = refs_call(self, k, t, state, truth, p_meas)
+        rows.append([t, None if self.headings is None else float(self.headings[0][0]), float(truth.psi[0])])
+        return out
+
+    def spy_step(law, x, cap):
+        rows[-1].append(x.formation.p.copy())
+        return step(law, x, cap)
+
+    monkeypatch.setattr(R.References, "__call__", spy_refs)
+    monkeypatch.setattr(R, "command_step", spy_step)
+    res = simulate(scn)
+    h = res.mission.hunter
+    used, est, true = [], [], []
+    for t, psi_est, psi_true, p in rows:
+        if psi_est is None or t < 2.0:
+            continue
+        mean = p[h, :2].mean(axis=0)  # the arc behind is symmetric: its mean points at ψ + π
+        used.append(np.arctan2(mean[1], mean[0]) - np.pi)
+        est.append(psi_est)
+        true.append(psi_true)
+
+    def wrap(a):
+        return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+    assert len(used) > 50
+    assert np.abs(wrap(np.array(used) - np.array(est))).max() < 1e-6  # the law flies the estimated heading
+    assert np.abs(wrap(np.array(used) - np.array(true))).max() > np.deg2rad(0.3)  # which is not the truth
+    # the metrics' slots turn by the true heading
+    k = np.nonzero(res.log.t >= 4.0)[0][0]
+    off = res.log.slot[k, h, :2] - res.log.target_pos[k, 0, :2]
+    mean = off.mean(axis=0)
+    psi_true_k = np.arctan2(res.log.target_vel[k, 0, 1], res.log.target_vel[k, 0, 0])
+    assert abs(wrap(np.arctan2(mean[1], mean[0]) - np.pi - psi_true_k)) < 1e-6

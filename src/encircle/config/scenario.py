@@ -51,7 +51,7 @@ from encircle.config.bounds import (
     bounded,
 )
 from encircle.config.methods import METHODS, Method
-from encircle.perception.settings import LocalizationNoiseProfile, TargetFilterConfig
+from encircle.perception.settings import HeadingConfig, LocalizationNoiseProfile, TargetFilterConfig
 
 if TYPE_CHECKING:
     import numpy as np
@@ -445,6 +445,9 @@ class PerceptionConfig(Strict):
         default_factory=LocalizationNoiseProfile, description="camera, detection and pose errors"
     )
     filter: TargetFilterConfig = Field(default_factory=TargetFilterConfig, description="target Kalman filter and tracker")
+    heading: HeadingConfig = Field(
+        default_factory=HeadingConfig, description="the target heading from the estimated velocity (formations behind it)"
+    )
     iota_ht: float = bounded(0.5, gt=0, le=1, description="target-centre height fraction ι_ht (Eq. 40)")
     hunters_use_estimate: bool = Field(True, description="False: hunters get the true target state (perception still runs)")
     yolo: YoloPathConfig = Field(default_factory=YoloPathConfig)

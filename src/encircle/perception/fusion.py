@@ -41,9 +41,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from encircle.perception.settings import HeadingConfig
 from encircle.perception.target_filter import process_noise, transition_matrix
 
-__all__ = ["FusedEstimate", "FusionConfig", "SourceEstimate", "TrackFuser", "covariance_intersection", "predict_cv"]
+__all__ = [
+    "FusedEstimate",
+    "FusionConfig",
+    "HeadingEstimator",
+    "SourceEstimate",
+    "TrackFuser",
+    "covariance_intersection",
+    "heading_kf_step",
+    "predict_cv",
+]
 
 
 @dataclass(frozen=True)
@@ -56,8 +66,6 @@ class FusionConfig:
     drop_after_s: float = 60.0
     cue_gate_m: float = 8.0
     reacquire_m: float = 10.0
-    heading_tau_s: float = 2.0  # target heading (formations behind it): the estimated velocity low-passed with this
-    heading_min_speed_mps: float = 0.2  # slower: the heading coasts
 
     @property
     def gate_d2(self) -> float:
@@ -300,3 +308,114 @@ class TrackFuser:
             return z3, z3, z3, "none"
         x = f[0]
         return np.array([x[0], x[1], 0.0]), np.array([x[2], x[3], 0.0]), z3, "tracking"
+
+
+# ------------------------------------------------------------------------------------------ heading
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def heading_kf_step(
+    h: np.ndarray, Ph: np.ndarray, dt: float, z: float | None, r: float, q: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the heading filter: state ``h = [ψ, ψ̇]`` with covariance ``Ph (2, 2)`` predicted by
+    ``dt`` with white heading acceleration of spectral density ``q`` (rad²/s³; the per-axis CV model of
+    :func:`~encircle.perception.target_filter.process_noise`), then updated with the measured direction
+    ``z`` (rad, innovation wrapped to (−π, π]) of variance ``r`` (rad²); ``z = None``: predict only."""
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    h, Ph = F @ h, F @ Ph @ F.T + Q
+    h[0] = _wrap(float(h[0]))
+    if z is None:
+        return h, Ph
+    S = Ph[0, 0] + r
+    K = Ph[:, 0] / S
+    h = h + K * _wrap(z - float(h[0]))
+    h[0] = _wrap(float(h[0]))
+    IKH = np.eye(2) - np.outer(K, [1.0, 0.0])
+    Ph = IKH @ Ph @ IKH.T + r * np.outer(K, K)
+    return h, 0.5 * (Ph + Ph.T)
+
+
+class HeadingEstimator:
+    """The heading ``(ψ_T, ψ̇_T)`` of a target known only by estimates (position, velocity, covariance),
+    for the formations behind it (arc / line / target-frame offsets, docs/design.md §3.4). The paper
+    takes ψ_T from the target's state without saying how; here it comes from the direction of the
+    estimated velocity ``v`` (docs/design.md "Deviations from the paper"):
+
+    * ``kalman`` (default): :func:`heading_kf_step` on ``z = atan2(v_e, v_n)`` with the variance of that
+      direction from the velocity covariance, ``r = u⊥ᵀ P_v u⊥ / |v|²`` (u⊥ the unit vector across the
+      velocity), inflated by ``correlation_s / dt`` because consecutive estimates of one filter share
+      their errors. The ψ̇ state removes the steady lag of a low-pass while the target turns at a
+      constant rate; a slow or uncertain velocity weighs little by itself.
+    * ``lowpass``: the velocity low-passed as a vector with time constant ``tau_s`` (no angle wrap, a
+      slow velocity weighs little); ψ̇ the rate of its direction. It lags the heading by ≈ ``tau_s·ψ̇``.
+
+    Below ``min_speed_mps``, or while the velocity is not known to better than its own size
+    (σ_v ≥ |v|), or without an estimate, the heading coasts (kalman: at its rate, growing uncertain)."""
+
+    def __init__(self, cfg: HeadingConfig | None = None, initial: float = 0.0):
+        self.cfg = cfg or HeadingConfig()
+        self.t: float | None = None
+        self.psi, self.psi_dot = float(initial), 0.0
+        self._h: np.ndarray | None = None  # kalman state [ψ, ψ̇], None until the first usable velocity
+        self._Ph = np.zeros((2, 2))
+        self._vs = np.full(2, np.nan)  # lowpass: the low-passed velocity
+
+    @property
+    def known(self) -> bool:
+        """Whether a usable velocity has been seen."""
+        return self._h is not None or bool(np.isfinite(self._vs).all())
+
+    def sigma(self) -> float:
+        """Standard deviation of ψ (rad; kalman only, ``nan`` otherwise or before the first velocity)."""
+        return math.sqrt(max(float(self._Ph[0, 0]), 0.0)) if self._h is not None else math.nan
+
+    def update(self, t: float, v: np.ndarray | None, Pv: np.ndarray | None) -> tuple[float, float]:
+        """Advance to ``t`` with the velocity estimate ``v (2,)`` and its covariance ``Pv (2, 2)`` valid
+        at ``t`` (``None``: no estimate, coast); returns ``(ψ, ψ̇)``. Calls at the same t return the
+        same answer."""
+        if self.t is not None and t <= self.t:
+            return self.psi, self.psi_dot
+        dt = math.inf if self.t is None else t - self.t
+        cfg = self.cfg
+        z, r = None, math.inf
+        if v is not None and Pv is not None:
+            vn, ve = float(v[0]), float(v[1])
+            sp = math.hypot(vn, ve)
+            sig = math.sqrt(max(float(Pv[0, 0] + Pv[1, 1]), 0.0))
+            if sp >= cfg.min_speed_mps and sig < sp and sp > 0.0:
+                z = math.atan2(ve, vn)
+                u = np.array([-math.sin(z), math.cos(z)])
+                r = max(float(u @ Pv @ u), 1e-12) / (sp * sp)
+        if cfg.method == "lowpass":
+            self._lowpass(t, dt, v, z)
+        else:
+            self._kalman(dt, z, r)
+        self.t = t
+        return self.psi, self.psi_dot
+
+    def _kalman(self, dt: float, z: float | None, r: float) -> None:
+        cfg = self.cfg
+        if self._h is None:
+            if z is None:
+                return
+            self._h = np.array([z, 0.0])
+            self._Ph = np.diag([r, 0.1**2])  # ψ̇ unknown: σ 0.1 rad/s (a ground vehicle's usual turn rates)
+        else:
+            infl = max(cfg.correlation_s / dt, 1.0) if np.isfinite(dt) and dt > 0 else 1.0
+            self._h, self._Ph = heading_kf_step(self._h, self._Ph, dt, z, r * infl, cfg.turn_accel_psd)
+        self.psi, self.psi_dot = float(self._h[0]), float(self._h[1])
+
+    def _lowpass(self, t: float, dt: float, v, z: float | None) -> None:
+        psi_old = self.psi
+        if z is not None and v is not None:
+            vv = np.asarray(v, float)[:2]
+            g = 1.0 if not np.isfinite(self._vs).all() else 1.0 - math.exp(-max(dt, 0.0) / self.cfg.tau_s)
+            self._vs = vv.copy() if g >= 1.0 else self._vs + g * (vv - self._vs)
+        if np.isfinite(self._vs).all():
+            self.psi = float(math.atan2(self._vs[1], self._vs[0]))
+        if self.t is not None and np.isfinite(dt) and dt > 0:
+            self.psi_dot = _wrap(self.psi - psi_old) / dt

@@ -171,4 +171,31 @@ class TargetFilterConfig(_Model):
         return 4 if self.model == "cv" else 6
 
 
-__all__ = ["CameraProfile", "DetectionNoise", "PoseNoise", "LocalizationNoiseProfile", "TargetFilterConfig"]
+class HeadingConfig(_Model):
+    """How an agent that knows its target only by estimates takes the target's heading ψ_T, ψ̇_T (the
+    formations behind it: arc / line / offsets in the target frame) from the estimated velocity
+    (:class:`encircle.perception.fusion.HeadingEstimator`; docs/design.md "Deviations from the paper")."""
+
+    method: Literal["kalman", "lowpass"] = Field(
+        "kalman",
+        description="kalman: a (ψ, ψ̇) Kalman filter on the direction of the estimated velocity, weighted by its "
+        "covariance (no steady lag while the target turns at a constant rate); lowpass: the velocity low-passed as "
+        "a vector with time constant tau_s (lags by about tau_s·ψ̇)",
+    )
+    turn_accel_psd: float = Field(
+        2e-3, gt=0.0, le=1e3, description="kalman: white heading-acceleration spectral density, rad²/s³ (0 < x ≤ 1e3)"
+    )
+    correlation_s: float = Field(
+        0.3,
+        ge=0.0,
+        le=1e3,
+        description="kalman: correlation time of the velocity estimate's error, s (0..1000): consecutive estimates of one "
+        "filter are not independent, so each one counts as T/correlation_s of a measurement (its variance × correlation_s/T)",
+    )
+    tau_s: float = Field(2.0, gt=0.0, le=1e3, description="lowpass: time constant, s (0 < x ≤ 1000)")
+    min_speed_mps: float = Field(
+        0.2, ge=0.0, le=1e3, description="slower than this (or σ_v ≥ |v|): the heading coasts, m/s (0..1000)"
+    )
+
+
+__all__ = ["CameraProfile", "DetectionNoise", "PoseNoise", "LocalizationNoiseProfile", "TargetFilterConfig", "HeadingConfig"]

@@ -8,7 +8,9 @@ Every control period, for each reconnaissance quadrotor:
         ─▶ measurement with its first-order covariance ─▶ per-target Kalman filter (fusing every
            reconnaissance quadrotor that sees the target, gated)
 
-and the hunters' χ is the filtered estimate predicted to the current time. Reconnaissance quadrotors
+and the hunters' χ is the filtered estimate predicted to the current time; the formations behind a target
+turn by the heading estimated from that estimate's velocity (:class:`~encircle.perception.fusion.
+HeadingEstimator`, the distributed hunters' estimator), never by the true heading. Reconnaissance quadrotors
 fly their own paths: hover, circle, or *follow* a target (stand off behind its estimate along their
 fixed yaw so it stays in the middle of the image).
 
@@ -27,6 +29,7 @@ from encircle.config.scenario import ReconCircle, ReconFollow, Scenario
 from encircle.perception.camera import project_points
 from encircle.perception.camera_detector import CameraModelDetector, CameraView, target_centers_from_ground
 from encircle.perception.error_models import PoseErrorModel
+from encircle.perception.fusion import HeadingEstimator
 from encircle.perception.localize import localization_covariance, localize_pixels_nan
 from encircle.perception.target_filter import Measurement, TargetTracker
 
@@ -67,6 +70,17 @@ class PerceptionLoop:
         self.sizes = np.array([t.size_m for t in scn.targets], dtype=float)
         self.classes = np.array([vehicle_class(s) for s in self.sizes])
         self.tracker = TargetTracker(self.cfg.filter)
+        # the target headings the formations behind the targets turn by: from the estimates only (the
+        # distributed hunters' estimator and rule, swarm/recon.py EstimatedTrajectory; before any usable
+        # velocity 0, as theirs); the operator's designation (the scenario's start positions) stands in
+        # for a target never seen, for the slot assignment
+        self.heading = [HeadingEstimator(self.cfg.heading) for _ in range(self.n_t)]
+        self.est_psi, self.est_psi_dot = np.zeros(self.n_t), np.zeros(self.n_t)
+        from encircle.swarm.recon import target_cues
+
+        cues = target_cues(scn)
+        self.est_target_p = np.zeros((self.n_t, 3))
+        self.est_target_p[:, :2] = cues
         self.detectors = [
             CameraModelDetector(
                 self.intr,
@@ -143,6 +157,10 @@ class PerceptionLoop:
                 ev[j, :2] = e.velocity
                 if e.acceleration is not None:
                     ea[j, :2] = e.acceleration
+                self.est_psi[j], self.est_psi_dot[j] = self.heading[j].update(t, e.velocity, e.covariance[2:4, 2:4])
+                self.est_target_p[j, :2] = e.position
+            else:
+                self.est_psi[j], self.est_psi_dot[j] = self.heading[j].update(t, None, None)
         self.log.est_t.append(t)
         self.log.est_pos.append(ep[:, :2].copy())
         self.log.est_vel.append(ev[:, :2].copy())

@@ -5,7 +5,9 @@
    transport is perfect: everyone receives every state of the same period;
 3. **references** — the target state χ each agent uses (truth, a ``target_estimator``, or the
    reconnaissance estimate of the perception loop) and where non-tracking agents hold;
-4. **formation** — slots assigned at a phase start, the formation offsets ϱ of every group;
+4. **formation** — slots assigned at a phase start, the formation offsets ϱ of every group (with
+   perception: turned by the *estimated* target headings and assigned on the estimated positions; the
+   metrics' slots keep the true target position and heading, docs/design.md §5);
 5. **command** — :func:`~encircle.control.law.command_step`: nominal law → avoidance → caps and
    Eq. 36 (timed: the computation time of the control law); the very function an agent process runs;
 6. **record** — the distance check of the true state (full rate) and the log row (log rate);
@@ -57,6 +59,8 @@ class References:
         self.hold_pos, self.hold_vel = m.start_pos.copy(), np.zeros_like(m.start_pos)
         self.tracking = m.hunter.copy()
         self.perception = None
+        self.headings: tuple[np.ndarray, np.ndarray] | None = None  # estimated (ψ, ψ̇) per target: the law's formation
+        self.target_p: np.ndarray | None = None  # estimated target positions (M, 3): the slot assignment
         if scn.perception is not None:
             from encircle.sim.perception_loop import PerceptionLoop
 
@@ -80,6 +84,7 @@ class References:
         self.hold_pos[recon], self.hold_vel[recon] = ref_p[recon], ref_v[recon]
         if not loop.cfg.hunters_use_estimate:  # the scenario's perception section
             return None
+        self.headings, self.target_p = (loop.est_psi.copy(), loop.est_psi_dot.copy()), loop.est_target_p.copy()
         newly_idle = m.hunter & self.tracking & ~have
         self.hold_pos[newly_idle] = p_meas[newly_idle]  # lost the target: hold where we are
         self.tracking = m.hunter & have
@@ -109,17 +114,23 @@ def simulate(
     if initial_velocity is not None:
         state.vel[:] = initial_velocity
     targets = TargetSet(m.targets)
+    last_psi = targets.initial_heading.copy()
     m.vehicle.reset()
     for k in range(K):
         t = k * T
-        truth = targets.at(t, book.last_heading)  # 1
+        truth = targets.at(t, last_psi)  # 1
+        last_psi = truth.psi if truth.psi is not None else last_psi
         p_meas, v_meas, _ = sensor.measure(state.pos, state.vel, state.euler)  # 2
         target, hold = refs(k, t, state, truth, p_meas)  # 3
-        formation = book.offsets(t, truth, p_meas)  # 4
+        if refs.headings is None:  # 4
+            formation = metric_formation = book.offsets(t, truth, p_meas)
+        else:  # perception: the law's formation from the estimates only; the metrics' slots turn by the truth
+            formation = book.offsets(t, refs.target_p, p_meas, headings=refs.headings)
+            metric_formation = book.at_headings(t, truth.psi, truth.psi_dot)
         c0 = time.perf_counter()  # 5
         x = LawInputs(OwnState(p_meas, v_meas), formation, target, gains, edges, hold, m.yaw)
         cmd = command_step(law, x, book.speed_cap())
-        rec.period(k, t, state, cmd, truth, formation, book.phase, time.perf_counter() - c0)  # 6
+        rec.period(k, t, state, cmd, truth, metric_formation, book.phase, time.perf_counter() - c0)  # 6
         v0 = time.perf_counter()
         state, info = m.vehicle.step(state, cmd.setpoint, T)  # 7
         rec.vehicle(info, time.perf_counter() - v0)

@@ -100,32 +100,44 @@ class SlotBook:
             )
         return self._tables[k]
 
-    def offsets(self, t: float, tstates, pos_meas: np.ndarray) -> FormationRef:
+    def offsets(self, t: float, tstates, pos_meas: np.ndarray, headings=None) -> FormationRef:
         """The formation offsets ϱ of all agents at t (zero for agents outside a group); at a phase start
         the slots are reassigned from the positions ``pos_meas`` (``phase.assignment``).
 
         ``tstates``: the target states the assignment uses — a :class:`TargetTruth` (its headings are
         used when it has them), an ``(M, 3)`` array of positions, or one ``(p, v, a)`` per target.
-        Headings not given are those of the mission's trajectories at t."""
-        m = self.m
-        N = m.n
+        ``headings``: ``(ψ (M,), ψ̇ (M,))`` to turn the target-relative formations by (a perception run:
+        the estimated headings, :class:`~encircle.perception.fusion.HeadingEstimator`); else those of
+        ``tstates``, else those of the mission's trajectories at t."""
         k = self.phase_at(t)
         new_phase = k != self.phase
         self.phase = k
-        h = tstates if isinstance(tstates, TargetTruth) and tstates.psi is not None else self.targets.at(t, self.last_heading)
-        psi, psi_dot = h.psi, h.psi_dot
+        if headings is not None:
+            psi, psi_dot = (np.asarray(x, dtype=float) for x in headings)
+        else:
+            h = tstates if isinstance(tstates, TargetTruth) and tstates.psi is not None else self.targets.at(t, self.last_heading)
+            psi, psi_dot = h.psi, h.psi_dot
         assert psi is not None and psi_dot is not None  # TargetSet.at gives the headings
         self.last_heading = np.array(psi, dtype=float)
         if not len(self.members):
-            z = np.zeros((N, 3))
+            z = np.zeros((self.m.n, 3))
             return FormationRef(z, z.copy(), z.copy())
-        tab = self.table(k)
-        tg = self.group_target
-        theta = np.where(tab.kind == _CIRCLE, tab.omega * t, np.where(tab.kind == _HEADING, psi[tg], 0.0))
-        rate = np.where(tab.kind == _CIRCLE, tab.omega, np.where(tab.kind == _HEADING, psi_dot[tg], 0.0))
         if new_phase:
+            tab = self.table(k)
+            theta, rate = self._angles(t, tab, psi, psi_dot)
             self._assign(k, self._rotate(tab.o, self.slot_group, theta, rate)[0], tstates, pos_meas)
             self._o, self._g = tab.o[self.sel], self.slot_group[self.sel]  # in member order
+        return self.at_headings(t, psi, psi_dot)
+
+    def at_headings(self, t: float, psi, psi_dot) -> FormationRef:
+        """The offsets of the phase and slot assignment in force (the last :meth:`offsets` call), turned
+        by the headings ``ψ, ψ̇ (M,)`` — e.g. the true ones for the metrics of a run whose law flies the
+        estimated ones (docs/design.md §5). No reassignment, ``last_heading`` unchanged."""
+        N = self.m.n
+        if not len(self.members) or self.phase < 0:
+            z = np.zeros((N, 3))
+            return FormationRef(z, z.copy(), z.copy())
+        theta, rate = self._angles(t, self.table(self.phase), np.asarray(psi, float), np.asarray(psi_dot, float))
         p, v, a = self._rotate(self._o, self._g, theta, rate)
         if self._identity:  # every agent in a group, in index order: the member arrays are the agents'
             return FormationRef(p, v, a)
@@ -133,6 +145,13 @@ class SlotBook:
         idx = self.members
         rp[idx], rv[idx], ra[idx] = p, v, a
         return FormationRef(rp, rv, ra)
+
+    def _angles(self, t: float, tab: PhaseTable, psi: np.ndarray, psi_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per group the angle θ_g and rate ω_g its formation turns by (module docstring)."""
+        tg = self.group_target
+        theta = np.where(tab.kind == _CIRCLE, tab.omega * t, np.where(tab.kind == _HEADING, psi[tg], 0.0))
+        rate = np.where(tab.kind == _CIRCLE, tab.omega, np.where(tab.kind == _HEADING, psi_dot[tg], 0.0))
+        return theta, rate
 
     @staticmethod
     def _rotate(o: np.ndarray, group: np.ndarray, theta: np.ndarray, rate: np.ndarray):

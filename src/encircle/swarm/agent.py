@@ -593,7 +593,8 @@ class Agent:
         psd = scn.perception.filter.accel_psd if scn.perception is not None and scn.perception.filter.model == "cv" else 0.05
         cues = target_cues(scn)
         fuser = self.fuser = TrackFuser(FusionConfig(accel_psd=psd, lost_after_s=self.opt.target_lost_s), cues=cues)
-        m.targets = [EstimatedTrajectory(fuser, j, cues[j], lambda: self.t0) for j in range(len(cues))]
+        hcfg = scn.perception.heading if scn.perception is not None else None
+        m.targets = [EstimatedTrajectory(fuser, j, cues[j], lambda: self.t0, hcfg) for j in range(len(cues))]
         self._own_est: deque = deque()
         self._target_drop = np.random.default_rng([scn.seed, 31337, self.i]) if self.opt.target_loss > 0 else None
         self.targets_dropped = 0

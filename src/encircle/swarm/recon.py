@@ -35,8 +35,9 @@ import numpy as np
 from encircle.comms.messages import TargetEstimateMessage
 from encircle.config.scenario import ReconCircle, ReconFollow, Scenario
 from encircle.perception.frames import Frame, FrameSource
-from encircle.perception.fusion import TrackFuser
+from encircle.perception.fusion import HeadingEstimator, TrackFuser
 from encircle.perception.localize import localization_covariance, localize_pixels_nan
+from encircle.perception.settings import HeadingConfig
 from encircle.perception.target_filter import Measurement, TargetTracker
 from encircle.sim.targets import Trajectory
 
@@ -72,40 +73,26 @@ class EstimatedTrajectory(Trajectory):
     (:meth:`TrackFuser.target_state`), at mission time t (clock time ``t0 + t``). Before anything is
     known: the cue (the designated start position), at rest, status ``none``."""
 
-    def __init__(self, fuser: TrackFuser, label: int, cue, clock_t0: Callable[[], float | None]):
+    def __init__(
+        self, fuser: TrackFuser, label: int, cue, clock_t0: Callable[[], float | None], heading: HeadingConfig | None = None
+    ):
         self.fuser, self.label, self._t0 = fuser, int(label), clock_t0
         self.cue = np.array([cue[0], cue[1], 0.0], float)
         self.initial_heading = 0.0
         self.status = "none"
-        self._ht: float | None = None
-        self._vs = np.full(2, np.nan)  # low-passed velocity (heading)
-        self._psi = self._psi_dot = 0.0
+        self.heading_estimator = HeadingEstimator(heading)
 
     def heading(self, t: float, last: float | None = None) -> tuple[float, float]:
-        """(ψ, ψ̇) of the target from its estimated velocity: the direction of the fused velocity,
-        low-passed as a vector (time constant ``heading_tau_s``; no angle wrap, and a slow or uncertain
-        velocity weighs little), ψ̇ the rate of that direction. The direction of a filtered velocity
-        wanders by several degrees at walking speed, and an arc behind the target of radius r swings by
-        r·δψ with it. Until the velocity is known to better than its own size (σ_v < |v|), and below
-        ``heading_min_speed_mps``, the heading coasts."""
-        if self._ht is not None and t == self._ht:
-            return self._psi, self._psi_dot
-        cfg = self.fuser.cfg
+        """(ψ, ψ̇) of the target from its fused velocity and that velocity's covariance
+        (:class:`~encircle.perception.fusion.HeadingEstimator`, the same estimator as the single-process
+        loop's, sim/perception_loop.py); before any usable velocity: ``last`` (or 0), at rest."""
+        he = self.heading_estimator
+        if not he.known and last is not None:
+            he.psi = float(last)
         f = self.fuser.for_label(self.label, (self._t0() or 0.0) + t)
-        psi_old = self._psi if self._ht is not None else float(last or 0.0)
-        if f is not None and not f.lost:
-            v = f.x[2:4]
-            sp = math.hypot(v[0], v[1])
-            sig = math.sqrt(max(f.P[2, 2] + f.P[3, 3], 0.0))
-            if sp >= cfg.heading_min_speed_mps and sig < sp:
-                dt = t - self._ht if self._ht is not None else math.inf
-                g = 1.0 if not np.isfinite(self._vs).all() else 1.0 - math.exp(-max(dt, 0.0) / cfg.heading_tau_s)
-                self._vs = v.copy() if g >= 1.0 else self._vs + g * (v - self._vs)
-        psi = float(math.atan2(self._vs[1], self._vs[0])) if np.isfinite(self._vs).all() else psi_old
-        if self._ht is not None and t > self._ht:
-            self._psi_dot = float(((psi - psi_old + math.pi) % (2 * math.pi) - math.pi) / (t - self._ht))
-        self._psi, self._ht = psi, t
-        return self._psi, self._psi_dot
+        if f is None or f.lost:
+            return he.update(t, None, None)
+        return he.update(t, f.x[2:4], f.P[2:4, 2:4])
 
     def state(self, t: float):
         t0 = self._t0()
