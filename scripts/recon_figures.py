@@ -40,6 +40,8 @@ def _groups(m: dict) -> list[dict]:
                 "track_mean_m": g.get("mean_tracking_error_m"),
                 "loc_raw_mean_m": loc.get("raw_mean_m"),
                 "loc_filtered_mean_m": loc.get("filtered_mean_m"),
+                "heading_err_mean_deg": loc.get("heading_mean_deg"),
+                "heading_err_max_deg": loc.get("heading_max_deg"),
             }
         )
     return out

@@ -36,6 +36,9 @@ def test_no_agent_holds_the_truth(lossy_run):
         assert all(isinstance(tr, EstimatedTrajectory) for tr in a.m.targets)
         assert all(isinstance(tr, _GuardedTrajectory) for tr in a._truth)
         assert (a.recon is not None) == (not a.m.hunter[a.i])
+        if a.m.hunter[a.i]:  # the formation behind its target turned by the estimated heading, updated to the end
+            he = a.m.targets[a.m.target_of[a.i]].heading_estimator
+            assert he.known and he.t is not None and he.t > 15.0
 
 
 def test_estimates_lost_20_percent_still_encircled_and_localized(lossy_run):

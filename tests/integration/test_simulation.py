@@ -373,3 +373,19 @@ def test_coincident_agents_are_pushed_apart_and_counted_in_metrics():
     assert d01 > 0.5
     clean = compute_metrics(simulate(load_scenario("paper-encircle-5v1", {"duration_s": 1.0})))
     assert clean["avoidance"]["coincident_events"] == 0
+
+
+def test_turning_target_encircled_with_the_default_acceleration_feed_forward():
+    """Issue 14: a target circling at 0.3 rad/s and 3 m/s (5 hunters, no speed cap) is encircled with the
+    defaults (the target's acceleration fed forward); without the feed-forward a steady ≈ 0.63 m lag stays."""
+    turn = {
+        "duration_s": 20.0,
+        "phases.0.speed_cap_mps": None,
+        "targets.0.trajectory": {"type": "circle", "center_m": [0.0, 10.0], "radius_m": 10.0, "speed_mps": 3.0, "phase_deg": -90.0},
+    }
+    on = compute_metrics(simulate(load_scenario("paper-encircle-5v1", turn)))
+    off = compute_metrics(simulate(load_scenario("paper-encircle-5v1", {**turn, "control.target_accel_feedforward": False})))
+    g_on, g_off = on["groups"][0], off["groups"][0]
+    assert g_on["encirclement_time_s"] is not None and g_on["encirclement_time_s"] < 8.0, g_on
+    assert g_on["mean_tracking_error_m"] < 0.06 and on["collisions"] == 0
+    assert g_off["encirclement_time_s"] is None and g_off["final_tracking_error_m"] > 0.5, g_off

@@ -199,7 +199,11 @@ class ControlConfig(Strict):
     gamma2: float = bounded(1.0, ge=0, le=1e3, description="weight γ2 of the collision-avoidance term")
     altitude_kp: float = bounded(-2.0, ge=-MAX_GAIN, lt=0, description="altitude-hold position gain")
     altitude_kv: float = bounded(-2.5, ge=-MAX_GAIN, lt=0, description="altitude-hold velocity gain")
-    target_accel_feedforward: bool = Field(False, description="feed the target's acceleration forward")
+    target_accel_feedforward: bool = Field(
+        True,
+        description="feed the target's acceleration forward (an estimated one: only the part its filter is sure of, "
+        "perception/fusion.py confident_acceleration)",
+    )
     gains: GainsConfig = Field(default_factory=GainsConfig, description="consensus gains, or `auto`")
 
     @field_validator("gains", mode="before")

@@ -62,6 +62,7 @@ def localization_metrics(res: SimResult) -> dict | None:
         ok = (a["est_t"] >= warm) & np.isfinite(a["est_pos"][:, j, 0]) if len(a["est_t"]) else np.zeros(0, bool)
         ferr = np.hypot(*(a["est_pos"][ok, j] - a["true_pos"][ok, j]).T) if ok.any() else np.zeros(0)
         sources = sorted({res.mission.ids[loop.recon[int(r)]] for r in raw[(raw[:, 2] == j), 1]}) if len(raw) else []
+        herr = _heading_errors(res, a, j, warm)
         out[tid] = {
             "raw_max_m": _fin(float(rerr.max())) if len(rerr) else None,
             "raw_mean_m": _fin(float(rerr.mean())) if len(rerr) else None,
@@ -70,8 +71,31 @@ def localization_metrics(res: SimResult) -> dict | None:
             "n_measurements": int(sel.sum()),
             "tracked_fraction": float(ok.mean()) if len(ok) else 0.0,
             "sources": sources,
+            "heading_mean_deg": _fin(float(np.degrees(herr.mean()))) if len(herr) else None,
+            "heading_max_deg": _fin(float(np.degrees(herr.max()))) if len(herr) else None,
         }
     return out
+
+
+def _heading_errors(res: SimResult, a: dict, j: int, warm: float) -> np.ndarray:
+    """|ψ̂ − ψ_T| (rad) per period after the warm-up: the estimated heading target j's formation turned
+    by (``est_heading``) against the true trajectory's heading (the evaluator's truth)."""
+    from encircle.sim.targets import TargetSet
+
+    h = a.get("est_heading")
+    if h is None or not len(a["est_t"]):
+        return np.zeros(0)
+    ok = (a["est_t"] >= warm) & np.isfinite(h[:, j])
+    if not ok.any():
+        return np.zeros(0)
+    ts = TargetSet([res.mission.targets[j]])
+    last = None
+    out = []
+    for t, psi in zip(a["est_t"][ok], h[ok, j]):
+        tr = ts.at(float(t), last)
+        last = tr.psi
+        out.append(abs((psi - float(tr.psi[0]) + np.pi) % (2 * np.pi) - np.pi))
+    return np.array(out)
 
 
 def compute_metrics(res: SimResult) -> dict:

@@ -51,6 +51,7 @@ __all__ = [
     "SourceEstimate",
     "TrackFuser",
     "covariance_intersection",
+    "confident_acceleration",
     "heading_kf_step",
     "predict_cv",
 ]
@@ -419,3 +420,18 @@ class HeadingEstimator:
             self.psi = float(math.atan2(self._vs[1], self._vs[0]))
         if self.t is not None and np.isfinite(dt) and dt > 0:
             self.psi_dot = _wrap(self.psi - psi_old) / dt
+
+
+def confident_acceleration(a: np.ndarray, Pa: np.ndarray) -> np.ndarray:
+    """The part of an estimated acceleration ``a (2,)`` (covariance ``Pa (2, 2)``) worth feeding forward
+    (``control.target_accel_feedforward``, docs/design.md "Deviations from the paper"): ``a`` shrunk along
+    its own direction u by the Wiener factor ``|a|² / (|a|² + uᵀ Pa u)`` — kept where the filter is sure
+    of it, ≈ 0 where it is about its own standard deviation or less (a noisy estimate fed forward
+    unshrunk shakes the formation)."""
+    a = np.asarray(a, float)[:2]
+    n2 = float(a @ a)
+    if n2 <= 0.0:
+        return np.zeros(2)
+    u = a / math.sqrt(n2)
+    var = max(float(u @ np.asarray(Pa, float)[:2, :2] @ u), 0.0)
+    return a * (n2 / (n2 + var))

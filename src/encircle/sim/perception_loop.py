@@ -29,7 +29,7 @@ from encircle.config.scenario import ReconCircle, ReconFollow, Scenario
 from encircle.perception.camera import project_points
 from encircle.perception.camera_detector import CameraModelDetector, CameraView, target_centers_from_ground
 from encircle.perception.error_models import PoseErrorModel
-from encircle.perception.fusion import HeadingEstimator
+from encircle.perception.fusion import HeadingEstimator, confident_acceleration
 from encircle.perception.localize import localization_covariance, localize_pixels_nan
 from encircle.perception.target_filter import Measurement, TargetTracker
 
@@ -48,6 +48,7 @@ class PerceptionLog:
     est_t: list = field(default_factory=list)
     est_pos: list = field(default_factory=list)  # (M, 2) NaN when no confirmed track
     est_vel: list = field(default_factory=list)
+    est_heading: list = field(default_factory=list)  # (M,) the estimated headings the formations turned by
     true_pos: list = field(default_factory=list)
     frames: list = field(default_factory=list)  # (t, recon id, image BGR, detections, localized points)
     errors: dict = field(default_factory=dict)
@@ -155,8 +156,8 @@ class PerceptionLoop:
                 ep[j, :2] = e.position
                 ep[j, 2] = 0.0
                 ev[j, :2] = e.velocity
-                if e.acceleration is not None:
-                    ea[j, :2] = e.acceleration
+                if e.acceleration is not None:  # CA filter: only the part it is sure of (fed forward)
+                    ea[j, :2] = confident_acceleration(e.acceleration, e.covariance[4:6, 4:6])
                 self.est_psi[j], self.est_psi_dot[j] = self.heading[j].update(t, e.velocity, e.covariance[2:4, 2:4])
                 self.est_target_p[j, :2] = e.position
             else:
@@ -164,6 +165,7 @@ class PerceptionLoop:
         self.log.est_t.append(t)
         self.log.est_pos.append(ep[:, :2].copy())
         self.log.est_vel.append(ev[:, :2].copy())
+        self.log.est_heading.append(np.where(have_t, self.est_psi, np.nan))
         self.log.true_pos.append(tp[:, :2].copy())
         tgt = np.where(self.m.target_of >= 0, self.m.target_of, 0)
         chi_p = np.where(have_t[tgt][:, None], ep[tgt], tp[tgt])
@@ -325,6 +327,7 @@ class PerceptionLoop:
             "est_t": np.array(self.log.est_t),
             "est_pos": np.array(self.log.est_pos),
             "est_vel": np.array(self.log.est_vel),
+            "est_heading": np.array(self.log.est_heading).reshape(-1, self.n_t),
             "true_pos": np.array(self.log.true_pos),
         }
 

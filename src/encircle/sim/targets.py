@@ -158,7 +158,8 @@ class TargetSet:
     heading at t as ``(M, 3)`` / ``(M,)`` arrays, each built-in kind (static, constant velocity, circle,
     waypoints, smooth random) computed for all its targets at once — no Python loop over targets per call.
     Same formulas, in the same order, as each trajectory's ``state`` / ``heading`` (tests hold them equal);
-    a trajectory of another class is evaluated by its own ``state``."""
+    a trajectory of another class is evaluated by its own ``state`` and ``heading`` (e.g. an agent's
+    :class:`~encircle.swarm.recon.EstimatedTrajectory`, whose heading is estimated, not the direction of v)."""
 
     def __init__(self, targets: list[Trajectory]):
         self.targets = list(targets)
@@ -188,6 +189,10 @@ class TargetSet:
         with np.errstate(divide="ignore", invalid="ignore"):
             psi = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), last)
             psi_dot = np.where(moving, (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / sp2, 0.0)
+        for idx, part in self._parts:  # another class's heading is its own (an estimated target's: estimated)
+            if isinstance(part, _Other):
+                for i, tr in zip(idx, part.trs):
+                    psi[i], psi_dot[i] = tr.heading(t, float(last[i]))
         return TargetTruth(p, v, a, psi, psi_dot)
 
 

@@ -601,6 +601,7 @@ class Agent:
         self._target_status: dict[int, str] = {}
         self.est_log = np.full((self.K, 6), np.nan)  # own target: fused p_n, p_e, v_n, v_e, sigma_n, sigma_e per period
         self.est_status = np.zeros(self.K, np.int8)  # 0 none, 1 tracking, 2 lost
+        self.est_heading = np.full(self.K, np.nan)  # own target: the heading its formation turned by (rad)
         return m
 
     def _init_recon(self) -> None:
@@ -880,6 +881,8 @@ class Agent:
         if self.fuser is not None:
             self._note_target_status(k, t)
         formation = self._formation(t, tstates, view)
+        if self.fuser is not None and (ti := self._own_target()) >= 0 and self.est_status[k] == 1:
+            self.est_heading[k] = self.book.last_heading[ti]
         mode, cmd = self.mode, None
         if mode != Mode.LANDED and not self._autopilot_flies():
             x, v_cap = self._law_inputs(mode, tstates, formation, view)
@@ -1089,7 +1092,12 @@ class Agent:
         """fused: the own target's estimate per period; recon: its raw localizations and published estimates."""
         if self.fuser is None:
             return {}
-        out = {"est": self.est_log, "est_status": self.est_status, "est_target": np.array(self._own_target())}
+        out = {
+            "est": self.est_log,
+            "est_status": self.est_status,
+            "est_heading": self.est_heading,
+            "est_target": np.array(self._own_target()),
+        }
         if self.recon is not None:
             out["recon_raw"] = np.array(self.recon.raw, float).reshape(-1, 3)
             out["recon_published"] = np.array(self.recon.published, float).reshape(-1, 8)

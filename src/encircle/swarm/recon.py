@@ -426,6 +426,7 @@ class DistributedPerception:
         self.t = np.asarray(t, float)
         self.est = np.full((K, M, 2), np.nan)
         self.est_v = np.full((K, M, 2), np.nan)
+        self.est_h = np.full((K, M), np.nan)
         self.truth = np.zeros((K, M, 2))
         for k, tk in enumerate(self.t):
             self.truth[k] = TargetTruth.at(m.targets, float(tk)).p[:, :2]
@@ -436,9 +437,19 @@ class DistributedPerception:
                 ok = np.isfinite(est[:, 0])
                 self.est[: len(est)][ok, j] = est[ok, :2]
                 self.est_v[: len(est)][ok, j] = est[ok, 2:4]
+                if "est_heading" in logs[h]:
+                    hd = np.asarray(logs[h]["est_heading"])[: len(est)]
+                    self.est_h[: len(hd)][ok[: len(hd)], j] = hd[ok[: len(hd)]]
 
     def arrays(self) -> dict:
-        return {"raw": self.raw, "est_t": self.t, "est_pos": self.est, "est_vel": self.est_v, "true_pos": self.truth}
+        return {
+            "raw": self.raw,
+            "est_t": self.t,
+            "est_pos": self.est,
+            "est_vel": self.est_v,
+            "est_heading": self.est_h,
+            "true_pos": self.truth,
+        }
 
     def summary(self) -> dict:
         return {"detector": "distributed", "recon_agents": self._summaries}
@@ -462,7 +473,7 @@ def attach_distributed_perception(res, agent_logs) -> None:
         with np.load(p) as z:
             if "est" not in z.files:
                 continue
-            logs[i] = {k: z[k] for k in z.files if k in ("est", "est_status", "recon_raw", "recon_published")}
+            logs[i] = {k: z[k] for k in z.files if k in ("est", "est_status", "est_heading", "recon_raw", "recon_published")}
         js = folder / f"agent-{i}.json"
         if js.exists():
             s = json.loads(js.read_text())
