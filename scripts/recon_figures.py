@@ -1,19 +1,26 @@
 """Figures of the distributed reconnaissance loop (issue 14) next to the single-process simulator.
 
-    python scripts/recon_figures.py [--duration 60] [--seed 3] [--processes] [--yolo SECONDS]
+    python scripts/recon_figures.py [--duration 60] [--seed 3] [--processes [--out DIR] [--kill-recon R@T]]
+                                    [--target-loss P] [--yolo SECONDS] [--no-in-process]
 
 1. single process: ``simulate(paper-localize-track)`` (the perception loop of sim/perception_loop.py);
 2. distributed, in process: every agent's own code (recon agents detect, localize and filter onboard,
    hunters fuse the TARGET messages; no agent holds the truth) on an InProcessBus with a virtual clock,
    the same seed; optionally with ``--target-loss``;
-3. ``--processes``: the same as separate processes over a real mosquitto (``encircle swarm``), free-running
-   at 20 Hz on the wall clock;
+3. ``--processes``: the same as separate processes over a real mosquitto (``encircle swarm``: 3 recon + 7
+   hunters + ground station, recorded), free-running at 20 Hz on the wall clock; prints whether every
+   agent kept real time (its period starts against the schedule: lag p50 / p99 / max, overruns), and
+   with ``--kill-recon R@T`` (reconnaissance agent index R killed at mission time T) when the hunters
+   and the ground station flagged the lost target; ``--target-loss P`` drops a share P of the estimate
+   messages at every receiver (in process and as processes); ``--out DIR`` keeps the run folder;
 4. ``--yolo S``: one reconnaissance agent (r2) on the synthetic source with the int8 YOLO model, its
    perception thread running for S seconds of wall time: achieved detection rate, capture→publish
    latency p50 / p99 (the machine's load is printed: it is shared).
 
-Per group: encirclement time, mean tracking error after encirclement, raw and filtered mean localization
-error (Table 3), and the ratio distributed / single process.
+Per group: encirclement time, mean tracking error after encirclement (and, as the metric is undefined
+for a group never encircled, the mean over t ≥ 10 s and the share of those periods with every member
+within the threshold), raw and filtered mean localization error (Table 3), the mean / max error of the
+heading the group's formation turned by against the true heading, and the ratio distributed / single.
 """
 
 from __future__ import annotations
@@ -26,6 +33,24 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+
+def _settled(res, m: dict, after_s: float = 10.0) -> dict:
+    """Per group id: mean tracking error over t ≥ after_s (every member) and the share of those periods
+    with every member within the encirclement threshold (defined where the metric is not)."""
+    L, mi = res.log, res.mission
+    thr = mi.scenario.metrics.encirclement_threshold_m
+    ok = np.asarray(L.t) >= after_s
+    out = {}
+    for g in mi.groups:
+        e = np.asarray(L.track_err)[ok][:, g.members]
+        out[g.id] = {
+            "track_mean_t10_m": float(np.nanmean(e)) if e.size else None,
+            "inside_share_t10": float(np.mean(np.nanmax(e, axis=1) < thr)) if e.size else None,
+        }
+    for g in m["groups"]:
+        g.update(out.get(g.get("id") or g.get("group"), {}))
+    return m
 
 
 def _groups(m: dict) -> list[dict]:
@@ -42,6 +67,8 @@ def _groups(m: dict) -> list[dict]:
                 "loc_filtered_mean_m": loc.get("filtered_mean_m"),
                 "heading_err_mean_deg": loc.get("heading_mean_deg"),
                 "heading_err_max_deg": loc.get("heading_max_deg"),
+                "track_mean_t10_m": g.get("track_mean_t10_m"),
+                "inside_share_t10": g.get("inside_share_t10"),
             }
         )
     return out
@@ -57,7 +84,7 @@ def _print(name: str, m: dict, base: list[dict] | None = None) -> list[dict]:
         line = "  " + "  ".join(f"{key} {val:.4f}" if isinstance(val, float) else f"{key} {val}" for key, val in r.items())
         if base is not None:
             b = base[k]
-            for key in ("track_mean_m", "loc_filtered_mean_m"):
+            for key in ("track_mean_m", "track_mean_t10_m", "loc_filtered_mean_m"):
                 if r[key] is not None and b[key]:
                     line += f"  {key}/single {r[key] / b[key]:.2f}"
         print(line)
@@ -69,7 +96,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--target-loss", type=float, default=0.0)
-    ap.add_argument("--processes", action="store_true")
+    ap.add_argument("--processes", action="store_true", help="also as processes over mosquitto (encircle swarm)")
+    ap.add_argument("--out", type=Path, default=None, help="--processes: keep the swarm run folder here")
+    ap.add_argument("--kill-recon", default=None, help="--processes: R@T, kill reconnaissance agent index R at T s")
+    ap.add_argument("--no-in-process", action="store_true", help="skip the distributed in-process run")
     ap.add_argument("--yolo", type=float, default=0.0, help="seconds of wall time for the YOLO recon figure (0: skip)")
     ap.add_argument("--yolo-group", type=int, default=0, help="also: in process with YOLO on r2, every N periods (0: skip)")
     ap.add_argument("--json", type=Path, default=None)
@@ -88,34 +118,25 @@ def main() -> None:
     print(f"load average {os.getloadavg()}, {os.cpu_count()} cores; paper-localize-track {a.duration} s, seed {scn.seed}")
     out: dict = {"load_start": os.getloadavg(), "duration_s": a.duration, "seed": scn.seed}
     t = time.perf_counter()
-    single = compute_metrics(simulate(scn))
+    res = simulate(scn)
+    single = _settled(res, compute_metrics(res))
     print(f"single process: {time.perf_counter() - t:.1f} s wall")
     base = _print("single process (sim/perception_loop.py)", single)
     out["single"] = base
-    with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
-        run = run_in_process(scn, options=AgentOptions(targets="fused", target_loss=a.target_loss), record=Path(d) / "r.encrec")
-        dist = compute_metrics(in_process_result(run))
-        print(f"distributed in process: {time.perf_counter() - t:.1f} s wall")
-    out["distributed_in_process"] = _print(
-        f"distributed, in process (no truth in any agent; {a.target_loss:.0%} of the estimates lost)", dist, base
-    )
-    if a.processes:
-        from encircle.swarm.launcher import SwarmRun, run_swarm
-
+    if not a.no_in_process:
         with tempfile.TemporaryDirectory() as d:
-            cfg = SwarmRun(scn, Path(d) / "run", plots=False, agent_args=["--targets", "fused"])
-            try:
-                pm = run_swarm(cfg)
-                out["distributed_processes"] = _print("distributed, processes over mosquitto", pm, base)
-                rec = {k: v for k, v in pm.get("perception", {}).get("recon_agents", {}).items()}
-                for name, s in rec.items():
-                    print(
-                        f"  {name}: rate {s['detection_rate_hz']} Hz, latency p50 {s['latency_p50_s']} s, p99 {s['latency_p99_s']} s"
-                    )
-            except RuntimeError as exc:
-                print(f"distributed, processes: failed: {str(exc)[:400]}")
-                out["distributed_processes"] = str(exc)[:400]
+            t = time.perf_counter()
+            run = run_in_process(
+                scn, options=AgentOptions(targets="fused", target_loss=a.target_loss), record=Path(d) / "r.encrec"
+            )
+            res = in_process_result(run)
+            dist = _settled(res, compute_metrics(res))
+            print(f"distributed in process: {time.perf_counter() - t:.1f} s wall")
+        out["distributed_in_process"] = _print(
+            f"distributed, in process (no truth in any agent; {a.target_loss:.0%} of the estimates lost)", dist, base
+        )
+    if a.processes:
+        out["distributed_processes"] = processes_figure(scn, a, base)
     if a.yolo > 0:
         out["yolo"] = yolo_figure(a.yolo, scn.seed)
     if a.yolo_group > 0:
@@ -133,6 +154,118 @@ def main() -> None:
     print(f"\nload average at the end {out['load_end']}")
     if a.json:
         a.json.write_text(json.dumps(out, indent=1, default=str))
+
+
+def processes_figure(scn, a, base) -> dict | str:
+    """``encircle swarm`` on the scenario (3 recon + 7 hunters + ground station over mosquitto, recorded):
+    per-group metrics from the recording and the agents' logs, real time, faults (module docstring)."""
+    from encircle.experiments.metrics import compute_metrics
+    from encircle.sim.recorded import build_result
+    from encircle.swarm.faults import FaultPlan
+    from encircle.swarm.launcher import SwarmRun, run_swarm
+    from encircle.swarm.recon import attach_distributed_perception
+
+    faults = FaultPlan()
+    kill = None
+    if a.kill_recon:
+        r, tk = a.kill_recon.split("@")
+        kill = (int(r), float(tk))
+        faults = FaultPlan(kill={kill[0]: kill[1]})
+    agent_args = ["--targets", "fused"] + (["--target-loss", repr(a.target_loss)] if a.target_loss else [])
+    with tempfile.TemporaryDirectory() as d:
+        out_dir = a.out or Path(d) / "run"
+        cfg = SwarmRun(scn, out_dir, plots=False, agent_args=agent_args, faults=faults)
+        t = time.perf_counter()
+        load0 = os.getloadavg()
+        try:
+            pm = run_swarm(cfg)
+        except RuntimeError as exc:
+            print(f"distributed, processes: failed: {str(exc)[:400]}")
+            return str(exc)[:400]
+        wall = time.perf_counter() - t
+        sw = out_dir / "swarm"
+        res = build_result(sw / "record.encrec", sw / "logs", scn)
+        attach_distributed_perception(res, sw / "logs")
+        pm = _settled(res, compute_metrics(res)) | {"swarm": pm.get("swarm", {})}
+        loss = f"; {a.target_loss:.0%} of the estimates lost" if a.target_loss else ""
+        rows = _print(
+            f"distributed, processes over mosquitto ({wall:.0f} s wall, load {load0} -> {os.getloadavg()}{loss})", pm, base
+        )
+        lag = _real_time(sw / "logs", scn, res.mission)
+        s = pm.get("perception", {}).get("recon_agents", {})
+        for name, st in s.items():
+            print(
+                f"  {name}: rate {st['detection_rate_hz']} Hz, latency p50 {st['latency_p50_s']} s, p99 {st['latency_p99_s']} s"
+            )
+        flagged = _flag_times(sw / "logs", out_dir, res.mission, kill) if kill else None
+        if a.out is None:
+            print("  (run folder removed; --out DIR keeps it)")
+        return {"groups": rows, "real_time": lag, "recon": s, "kill": flagged, "wall_s": wall}
+
+
+def _real_time(logs: Path, scn, mission) -> dict:
+    """Every agent's period starts against its schedule (``wall[k] − (t0 + kT)``) and its overruns."""
+    T = scn.control.period_s
+    lags, over, n = [], 0, 0
+    worst = ("", 0.0)
+    for i in range(mission.n):
+        p = logs / f"agent-{i}.npz"
+        js = logs / f"agent-{i}.json"
+        if not p.exists():
+            continue
+        with np.load(p) as z:
+            kd = int(z["k_done"])
+            w = z["wall"][:kd]
+        w = w[w > 0]
+        if not len(w):
+            continue
+        lag = w - (w[0] + T * np.arange(len(w)))  # against the first period's start
+        lags.append(lag)
+        s = json.loads(js.read_text()) if js.exists() else {}
+        over += int(s.get("overruns", 0))
+        n += len(w)
+        if lag.max() > worst[1]:
+            worst = (mission.ids[i], float(lag.max()))
+    if not lags:
+        return {}
+    al = np.concatenate(lags)
+    kept = bool(np.percentile(al, 99) < T and over <= 0.01 * n)
+    r = {
+        "lag_p50_s": float(np.percentile(al, 50)),
+        "lag_p99_s": float(np.percentile(al, 99)),
+        "lag_max_s": float(al.max()),
+        "worst_agent": worst[0],
+        "overruns": over,
+        "periods": n,
+        "kept_real_time": kept,
+    }
+    print(
+        f"  real time: {'kept' if kept else 'NOT kept'} (period start lag p50 {r['lag_p50_s']:.3f} s, p99 {r['lag_p99_s']:.3f} s, "
+        f"max {r['lag_max_s']:.3f} s on {worst[0]}; {over} overruns in {n} agent-periods; kept = p99 < T and ≤ 1 % overruns)"
+    )
+    return r
+
+
+def _flag_times(logs: Path, out_dir: Path, mission, kill) -> dict:
+    """After a reconnaissance agent is killed at T: when each hunter's own target went lost/back (its
+    events) and the ground station's target_lost events (its summary), in mission time."""
+    r, tk = kill
+    ev = {}
+    for i in np.nonzero(mission.hunter)[0]:
+        js = logs / f"agent-{i}.json"
+        if not js.exists():
+            continue
+        s = json.loads(js.read_text())
+        es = [e for e in s.get("events", []) if e.get("event") in ("target_lost", "target_back")]
+        ev[mission.ids[i]] = [(e["event"], None if e.get("t") is None else round(float(e["t"]), 2)) for e in es]
+    print(f"  killed {mission.ids[r]} at {tk} s; hunters' target events: {ev}")
+    gs = out_dir / "swarm" / "ground.json"
+    if gs.exists():
+        g = json.loads(gs.read_text())
+        lost = [e for e in g.get("events", []) if str(e.get("event", "")) in ("target_lost", "target_back")]
+        print(f"  ground station target events: {lost[:6]}")
+        ev["ground"] = lost
+    return ev
 
 
 def yolo_figure(seconds: float, seed: int) -> dict:

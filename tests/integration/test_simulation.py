@@ -381,7 +381,13 @@ def test_turning_target_encircled_with_the_default_acceleration_feed_forward():
     turn = {
         "duration_s": 20.0,
         "phases.0.speed_cap_mps": None,
-        "targets.0.trajectory": {"type": "circle", "center_m": [0.0, 10.0], "radius_m": 10.0, "speed_mps": 3.0, "phase_deg": -90.0},
+        "targets.0.trajectory": {
+            "type": "circle",
+            "center_m": [0.0, 10.0],
+            "radius_m": 10.0,
+            "speed_mps": 3.0,
+            "phase_deg": -90.0,
+        },
     }
     on = compute_metrics(simulate(load_scenario("paper-encircle-5v1", turn)))
     off = compute_metrics(simulate(load_scenario("paper-encircle-5v1", {**turn, "control.target_accel_feedforward": False})))

@@ -93,6 +93,7 @@ def _heading_errors(res: SimResult, a: dict, j: int, warm: float) -> np.ndarray:
     out = []
     for t, psi in zip(a["est_t"][ok], h[ok, j]):
         tr = ts.at(float(t), last)
+        assert tr.psi is not None  # TargetSet.at gives the headings
         last = tr.psi
         out.append(abs((psi - float(tr.psi[0]) + np.pi) % (2 * np.pi) - np.pi))
     return np.array(out)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -188,3 +189,21 @@ def build_mission(scn: Scenario) -> Mission:
         vehicle=make_vehicle(scn),
         safety=make_safety(scn),
     )
+
+
+def target_cues(scn: Scenario) -> np.ndarray:
+    """The operator's designation of the targets: their start positions as the scenario *file* gives
+    them (``start_m`` / ``position_m`` / the circle's start point / the first waypoint), ``(M, 2)``."""
+    out = []
+    for t in scn.targets:
+        tr = t.trajectory
+        if hasattr(tr, "start_m"):
+            out.append(tr.start_m)
+        elif hasattr(tr, "position_m"):
+            out.append(tr.position_m)
+        elif hasattr(tr, "points_m"):
+            out.append(tr.points_m[0])
+        else:  # circle
+            a = math.radians(tr.phase_deg)
+            out.append((tr.center_m[0] + tr.radius_m * math.cos(a), tr.center_m[1] + tr.radius_m * math.sin(a)))
+    return np.array(out, float).reshape(-1, 2)

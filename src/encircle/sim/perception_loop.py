@@ -77,7 +77,7 @@ class PerceptionLoop:
         # for a target never seen, for the slot assignment
         self.heading = [HeadingEstimator(self.cfg.heading) for _ in range(self.n_t)]
         self.est_psi, self.est_psi_dot = np.zeros(self.n_t), np.zeros(self.n_t)
-        from encircle.swarm.recon import target_cues
+        from encircle.sim.mission import target_cues
 
         cues = target_cues(scn)
         self.est_target_p = np.zeros((self.n_t, 3))

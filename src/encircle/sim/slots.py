@@ -112,12 +112,15 @@ class SlotBook:
         k = self.phase_at(t)
         new_phase = k != self.phase
         self.phase = k
+        psi_g: np.ndarray | None
+        psi_dot_g: np.ndarray | None
         if headings is not None:
-            psi, psi_dot = (np.asarray(x, dtype=float) for x in headings)
+            psi_g, psi_dot_g = (np.asarray(x, dtype=float) for x in headings)
         else:
             h = tstates if isinstance(tstates, TargetTruth) and tstates.psi is not None else self.targets.at(t, self.last_heading)
-            psi, psi_dot = h.psi, h.psi_dot
-        assert psi is not None and psi_dot is not None  # TargetSet.at gives the headings
+            psi_g, psi_dot_g = h.psi, h.psi_dot
+        assert psi_g is not None and psi_dot_g is not None  # TargetSet.at gives the headings
+        psi, psi_dot = psi_g, psi_dot_g
         self.last_heading = np.array(psi, dtype=float)
         if not len(self.members):
             z = np.zeros((self.m.n, 3))

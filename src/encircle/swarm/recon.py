@@ -39,6 +39,7 @@ from encircle.perception.fusion import HeadingEstimator, TrackFuser
 from encircle.perception.localize import localization_covariance, localize_pixels_nan
 from encircle.perception.settings import HeadingConfig
 from encircle.perception.target_filter import Measurement, TargetTracker
+from encircle.sim.mission import target_cues  # noqa: F401  (re-exported: the agents' cues)
 from encircle.sim.targets import Trajectory
 
 CLASS_NAMES = ("car", "truck", "bus")
@@ -48,24 +49,6 @@ def vehicle_class(size_lwh) -> int:
     """Car / truck / bus from the vehicle length (as the renderer and the simulator's loop)."""
     L = size_lwh[0]
     return 0 if L < 6.0 else (1 if L < 9.5 else 2)
-
-
-def target_cues(scn: Scenario) -> np.ndarray:
-    """The operator's designation of the targets: their start positions as the scenario *file* gives
-    them (``start_m`` / ``position_m`` / the circle's start point / the first waypoint), ``(M, 2)``."""
-    out = []
-    for t in scn.targets:
-        tr = t.trajectory
-        if hasattr(tr, "start_m"):
-            out.append(tr.start_m)
-        elif hasattr(tr, "position_m"):
-            out.append(tr.position_m)
-        elif hasattr(tr, "points_m"):
-            out.append(tr.points_m[0])
-        else:  # circle
-            a = math.radians(tr.phase_deg)
-            out.append((tr.center_m[0] + tr.radius_m * math.cos(a), tr.center_m[1] + tr.radius_m * math.sin(a)))
-    return np.array(out, float).reshape(-1, 2)
 
 
 class EstimatedTrajectory(Trajectory):
