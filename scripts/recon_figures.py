@@ -1,7 +1,7 @@
 """Figures of the distributed reconnaissance loop (issue 14) next to the single-process simulator.
 
     python scripts/recon_figures.py [--duration 60] [--seed 3] [--processes [--out DIR] [--kill-recon R@T]]
-                                    [--target-loss P] [--yolo SECONDS] [--no-in-process]
+                                    [--target-loss P] [--yolo SECONDS] [--no-in-process] [--yolo-r2-processes]
 
 1. single process: ``simulate(paper-localize-track)`` (the perception loop of sim/perception_loop.py);
 2. distributed, in process: every agent's own code (recon agents detect, localize and filter onboard,
@@ -12,7 +12,9 @@
    agent kept real time (its period starts against the schedule: lag p50 / p99 / max, overruns), and
    with ``--kill-recon R@T`` (reconnaissance agent index R killed at mission time T) when the hunters
    and the ground station flagged the lost target; ``--target-loss P`` drops a share P of the estimate
-   messages at every receiver (in process and as processes); ``--out DIR`` keeps the run folder;
+   messages at every receiver (in process and as processes); ``--yolo-r2-processes``: r2 on the int8
+   YOLO model (its group G2 encircled or not, r2's achieved rate and latency); ``--out DIR`` keeps the
+   run folder;
 4. ``--yolo S``: one reconnaissance agent (r2) on the synthetic source with the int8 YOLO model, its
    perception thread running for S seconds of wall time: achieved detection rate, capture→publish
    latency p50 / p99 (the machine's load is printed: it is shared).
@@ -100,6 +102,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="--processes: keep the swarm run folder here")
     ap.add_argument("--kill-recon", default=None, help="--processes: R@T, kill reconnaissance agent index R at T s")
     ap.add_argument("--no-in-process", action="store_true", help="skip the distributed in-process run")
+    ap.add_argument(
+        "--yolo-r2-processes",
+        action="store_true",
+        help="--processes: reconnaissance agent r2 runs the int8 YOLO model on its synthetic source (the others camera_model)",
+    )
     ap.add_argument("--yolo", type=float, default=0.0, help="seconds of wall time for the YOLO recon figure (0: skip)")
     ap.add_argument("--yolo-group", type=int, default=0, help="also: in process with YOLO on r2, every N periods (0: skip)")
     ap.add_argument("--json", type=Path, default=None)
@@ -174,6 +181,18 @@ def processes_figure(scn, a, base) -> dict | str:
     agent_args = ["--targets", "fused"] + (["--target-loss", repr(a.target_loss)] if a.target_loss else [])
     with tempfile.TemporaryDirectory() as d:
         out_dir = a.out or Path(d) / "run"
+        if a.yolo_r2_processes:
+            from encircle.config.scenario import load_scenario
+
+            scn = load_scenario(
+                "paper-localize-track",
+                {
+                    "duration_s": scn.duration_s,
+                    "seed": scn.seed,
+                    "perception.detector": "yolo",
+                    "perception.yolo.sources": ["r2"],
+                },
+            )
         cfg = SwarmRun(scn, out_dir, plots=False, agent_args=agent_args, faults=faults)
         t = time.perf_counter()
         load0 = os.getloadavg()
@@ -188,6 +207,7 @@ def processes_figure(scn, a, base) -> dict | str:
         attach_distributed_perception(res, sw / "logs")
         pm = _settled(res, compute_metrics(res)) | {"swarm": pm.get("swarm", {})}
         loss = f"; {a.target_loss:.0%} of the estimates lost" if a.target_loss else ""
+        loss += "; YOLO int8 on r2" if a.yolo_r2_processes else ""
         rows = _print(
             f"distributed, processes over mosquitto ({wall:.0f} s wall, load {load0} -> {os.getloadavg()}{loss})", pm, base
         )
