@@ -211,11 +211,12 @@ def processes_figure(scn, a, base) -> dict | str:
         rows = _print(
             f"distributed, processes over mosquitto ({wall:.0f} s wall, load {load0} -> {os.getloadavg()}{loss})", pm, base
         )
-        lag = _real_time(sw / "logs", scn, res.mission)
+        lag = _real_time(sw / "logs", scn, res.mission, res.extra.get("header", {}).get("t0"))
         s = pm.get("perception", {}).get("recon_agents", {})
         for name, st in s.items():
             print(
-                f"  {name}: rate {st['detection_rate_hz']} Hz, latency p50 {st['latency_p50_s']} s, p99 {st['latency_p99_s']} s"
+                f"  {name} ({st.get('detector')}): rate {st['detection_rate_hz']} Hz, latency p50 {st['latency_p50_s']} s, "
+                f"p99 {st['latency_p99_s']} s, processing p50 {st.get('process_p50_s')} s"
             )
         flagged = _flag_times(sw / "logs", out_dir, res.mission, kill) if kill else None
         if a.out is None:
@@ -223,8 +224,9 @@ def processes_figure(scn, a, base) -> dict | str:
         return {"groups": rows, "real_time": lag, "recon": s, "kill": flagged, "wall_s": wall}
 
 
-def _real_time(logs: Path, scn, mission) -> dict:
-    """Every agent's period starts against its schedule (``wall[k] − (t0 + kT)``) and its overruns."""
+def _real_time(logs: Path, scn, mission, t0: float | None) -> dict:
+    """Every agent's period starts against the mission's schedule (``wall[k] − (t0 + kT)``, t0 the
+    recording's mission start; without it, the agent's first period) and its overruns."""
     T = scn.control.period_s
     lags, over, n = [], 0, 0
     worst = ("", 0.0)
@@ -236,10 +238,11 @@ def _real_time(logs: Path, scn, mission) -> dict:
         with np.load(p) as z:
             kd = int(z["k_done"])
             w = z["wall"][:kd]
-        w = w[w > 0]
-        if not len(w):
+        ks = np.nonzero(w > 0)[0]
+        if not len(ks):
             continue
-        lag = w - (w[0] + T * np.arange(len(w)))  # against the first period's start
+        w = w[ks]
+        lag = w - ((w[0] - T * ks[0] if t0 is None else float(t0)) + T * ks)
         lags.append(lag)
         s = json.loads(js.read_text()) if js.exists() else {}
         over += int(s.get("overruns", 0))
