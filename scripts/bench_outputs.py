@@ -9,12 +9,12 @@ and after it), the outputs' size, peak RSS, and the figures and animation drawn 
 A first short child compiles the numba kernels into their cache (not reported), so that no measured
 run pays for compilation. Each run is a child process (``--child``) that writes the scenario as YAML and calls the CLI's
 ``run_scenario`` (footprint line, resource guard, staging, progress) with the writer's methods timed:
-``StreamLog._flush`` (building a piece and its Arrow tables, feeding the reducers, handing the tables to
-the writer thread, waiting when it is a piece behind), ``StreamLog.close`` (the last piece and the wait
-for the writer thread) and ``write_run`` (moving the tables in, ``pair_min_distance``, ``metrics.json``,
+``StreamLog.write`` (copying a record into a piece, handing a full piece to the writer thread, waiting
+for a free piece when the writer is behind), ``StreamLog.close`` (the last piece and the wait for the
+writer thread) and ``write_run`` (moving the tables in, ``pair_min_distance``, ``metrics.json``,
 figures): their sum is the outputs' time. The simulation time is ``simulate``'s wall time less
-``_flush`` and ``close``. The writer thread's own time (encoding and compressing the row groups, while
-the simulation goes on) is reported apart (``writer_thread_s``). Peak RSS is the child's ``ru_maxrss``. Figures are
+``write`` and ``close``. The writer thread's own CPU time (building the rows, encoding and compressing
+the row groups, the reducers, while the simulation goes on) is reported apart (``writer_thread_s``). Peak RSS is the child's ``ru_maxrss``. Figures are
 timed apart (``--figures``: one more run, of the shortest duration, with plots and animation on):
 ``write_scale_figures`` and ``write_scale_animation`` from the aggregates the run kept.
 
@@ -91,34 +91,27 @@ def child(args) -> None:
     scn_path.write_text(
         yaml.safe_dump(scale_scenario(args.groups, args.per_group, args.duration, fmt=args.format), sort_keys=False)
     )
-    from encircle.sim.tables import TableWriter
 
-    timers = {"flush_s": 0.0, "close_s": 0.0, "writer_thread_s": 0.0, "simulate_s": 0.0, "write_run_s": 0.0}
-    flush0, sim0, wr0 = StreamLog._flush, runner.simulate, output.write_run
-    close0, arrow0 = StreamLog.close, TableWriter.write_arrow
+    timers = {"record_s": 0.0, "close_s": 0.0, "writer_thread_s": 0.0, "simulate_s": 0.0, "write_run_s": 0.0}
+    write0, sim0, wr0 = StreamLog.write, runner.simulate, output.write_run
+    close0 = StreamLog.close
 
     def close(self):  # the last piece, and the wait for the writer thread
-        t0, f0 = time.perf_counter(), timers["flush_s"]
+        t0 = time.perf_counter()
         try:
             return close0(self)
-        finally:  # the last _flush is counted in flush_s already
-            timers["close_s"] += time.perf_counter() - t0 - (timers["flush_s"] - f0)
+        finally:
+            timers["close_s"] += time.perf_counter() - t0
+            timers["writer_thread_s"] = self.writer_cpu_s  # CPU time, beside the simulation
 
-    def write_arrow(self, tb):  # in the writer thread, beside the simulation
+    StreamLog.close = close  # type: ignore[method-assign]
+
+    def write(self, r, **row):  # the simulator's thread: copy, hand over, wait for a free piece
         t0 = time.perf_counter()
         try:
-            return arrow0(self, tb)
+            return write0(self, r, **row)
         finally:
-            timers["writer_thread_s"] += time.perf_counter() - t0
-
-    StreamLog.close, TableWriter.write_arrow = close, write_arrow  # type: ignore[method-assign]
-
-    def flush(self, n):
-        t0 = time.perf_counter()
-        try:
-            return flush0(self, n)
-        finally:
-            timers["flush_s"] += time.perf_counter() - t0
+            timers["record_s"] += time.perf_counter() - t0
 
     def simulate(*a, **k):
         t0 = time.perf_counter()
@@ -134,7 +127,7 @@ def child(args) -> None:
         finally:
             timers["write_run_s"] += time.perf_counter() - t0
 
-    StreamLog._flush, runner.simulate, output.write_run = flush, simulate, write_run
+    StreamLog.write, runner.simulate, output.write_run = write, simulate, write_run
     if args.figures:  # the figures and the animation, drawn from the run's aggregates, timed apart
         import encircle.viz.scale as scale
 
@@ -160,8 +153,9 @@ def child(args) -> None:
         "format": args.format,
         "total_s": total,
         **timers,
-        "sim_only_s": timers["simulate_s"] - timers["flush_s"],
-        "outputs_s": timers["flush_s"]
+        "sim_only_s": timers["simulate_s"] - timers["record_s"] - timers["close_s"],
+        "outputs_s": timers["record_s"]
+        + timers["close_s"]
         + timers["write_run_s"]
         - timers.get("write_scale_figures_s", 0)
         - timers.get("write_scale_animation_s", 0),
@@ -222,14 +216,14 @@ def main() -> None:
     mb = 1e6
     print(
         f"{'agents':>7} {'groups':>6} {'sim s':>6} {'periods':>7} {'simulate':>9} {'outputs':>8} {'ratio':>6} "
-        f"{'in run':>7} {'after':>6} {'outputs MB':>10} {'timeseries MB':>13} {'peak RSS MB':>11}"
+        f"{'in run':>7} {'after':>6} {'outputs MB':>10} {'timeseries MB':>13} {'peak RSS MB':>11} {'writer CPU':>10}"
     )
     for r in rows:
         print(
             f"{r['agents']:>7} {r['groups']:>6} {r['duration_s']:>6.0f} {int(round(r['duration_s'] / 0.05)):>7} "
             f"{r['sim_only_s']:>8.1f}s {r['outputs_s']:>7.1f}s {r['outputs_s'] / r['sim_only_s']:>6.2f} "
-            f"{r['flush_s']:>6.1f}s {r['write_run_s']:>5.1f}s {r['outputs_bytes'] / mb:>10.1f} "
-            f"{r['timeseries_bytes'] / mb:>13.1f} {r['peak_rss_bytes'] / mb:>11.0f}"
+            f"{r['record_s'] + r['close_s']:>6.1f}s {r['write_run_s']:>5.1f}s {r['outputs_bytes'] / mb:>10.1f} "
+            f"{r['timeseries_bytes'] / mb:>13.1f} {r['peak_rss_bytes'] / mb:>11.0f} {r['writer_thread_s']:>9.1f}s"
         )
     if len(rows) > 1:
         a, b = rows[0], rows[1]
