@@ -56,6 +56,8 @@ if [ $whole = 1 ]; then
     wheel_pid=$!
   fi
 fi
+# compile the numba kernels once (numba's on-disk cache), so that the workers load them instead of each compiling them
+"$venv/bin/python" -c "from encircle.kernels import warmup; print(f'numba kernels compiled in {warmup(parallel=True):.0f} s')" || true
 # the whole suite runs in ENCIRCLE_TEST_WORKERS pytest-xdist workers (default 3 on any machine: most of the time is
 # real-time missions waiting on the clock; 0 = one process), each test module in one worker (tests/conftest.py),
 # and prints the 25 slowest tests

@@ -288,3 +288,26 @@ def test_numba_rows_kernel_gives_the_numpy_commands(seed):
         pos, vel = pos + 0.05 * vel, vel + 0.05 * u_ref
     assert fast.counters() == ref.counters()
     assert ref.counters()["safety_interventions"] > 0
+
+
+@pytest.mark.parametrize("path", ["numpy", "numba", "edges"])
+def test_agents_at_rest_on_each_other_are_pushed_apart(path):
+    """Two agents on the same point at rest (Δp = Δv = 0) get opposite pushes along x (the higher index
+    towards +x, as the Hooke filter's coincident rule), in the swarm paths and on the edge path with the
+    indices; an identical push for both would leave them together."""
+    pos = np.array([[1.0, 2.0, -5.0], [1.0, 2.0, -5.0], [30.0, 0.0, -5.0]])
+    vel = np.zeros((3, 3))
+    u_nom = np.zeros((3, 3))
+    if path == "numba":
+        pytest.importorskip("numba")
+        from encircle.kernels.barrier import barrier_rows_kernel
+
+        u = BrakingBarrier(PRM, rows_kernel=barrier_rows_kernel).swarm(u_nom, pos, vel)
+    elif path == "numpy":
+        u = BrakingBarrier(PRM).swarm(u_nom, pos, vel)
+    else:
+        recv, src = np.array([0, 1]), np.array([1, 0])
+        u = BrakingBarrier(PRM).edges(u_nom[:2], pos[:2], vel[:2], recv, pos[src], vel[src], own_ids=np.array([0, 1]), nb_ids=src)
+    assert u[0, 0] < -1e-3 and u[1, 0] > 1e-3, u
+    np.testing.assert_allclose(u[0, 1:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(u[0], -u[1], atol=1e-12)

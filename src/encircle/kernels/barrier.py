@@ -24,17 +24,18 @@ from encircle.kernels.hooke import _key, _row_stride, build_cell_hash
 
 
 @njit(cache=True, inline="always")
-def _row(dx, dy, dz, wx, wy, wz, Rs, a_brake, lag, a_lag, gamma, min_gap, out):
-    """One pair's row for the agent with ``Δp = (dx, dy, dz)``, ``Δv = (wx, wy, wz)``: ``n`` into ``out``,
-    returns ``(b, h)`` — :func:`encircle.control.safety.barrier.barrier_rows`, the same operations."""
+def _row(dx, dy, dz, wx, wy, wz, id_sign, Rs, a_brake, lag, a_lag, gamma, min_gap, out):
+    """One pair's row for the agent with ``Δp = (dx, dy, dz)``, ``Δv = (wx, wy, wz)`` and ``id_sign =
+    sign(id_self − id_other)``: ``n`` into ``out``, returns ``(b, h)`` —
+    :func:`encircle.control.safety.barrier.barrier_rows`, the same operations."""
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
     if d == 0.0:
         sv = math.sqrt(wx * wx + wy * wy + wz * wz)
         if sv > 0:
             s = max(sv, 1e-300)
             out[0], out[1], out[2] = wx / s, wy / s, wz / s
-        else:
-            out[0], out[1], out[2] = 1.0, 0.0, 0.0
+        else:  # at rest on each other: the higher index towards +x, the lower towards −x (odd in the pair)
+            out[0], out[1], out[2] = (1.0 if id_sign >= 0 else -1.0), 0.0, 0.0
     else:
         ds = max(d, 1e-9)
         out[0], out[1], out[2] = dx / ds, dy / ds, dz / ds
@@ -114,8 +115,9 @@ def barrier_rows_kernel(pos, vel, u, radius, Rs, a_brake, lag, period, a_max, a_
                         wx = vel[a, 0] - vel[c, 0]
                         wy = vel[a, 1] - vel[c, 1]
                         wz = vel[a, 2] - vel[c, 2]
-                        b, h = _row(dx, dy, dz, wx, wy, wz, Rs, a_brake, lag, a_lag, gamma, min_gap, nb)
-                        bj, _ = _row(-dx, -dy, -dz, -wx, -wy, -wz, Rs, a_brake, lag, a_lag, gamma, min_gap, nbj)
+                        sg = 1.0 if a > c else -1.0
+                        b, h = _row(dx, dy, dz, wx, wy, wz, sg, Rs, a_brake, lag, a_lag, gamma, min_gap, nb)
+                        bj, _ = _row(-dx, -dy, -dz, -wx, -wy, -wz, -sg, Rs, a_brake, lag, a_lag, gamma, min_gap, nbj)
                         min_h = min(min_h, h)
                         if P == cap:
                             cap *= 2

@@ -92,15 +92,23 @@ def barrier_range(w, prm: BarrierParams):
     return prm.Rs + w * (prm.lag + prm.period) + 0.5 * ac * t * t + wl * wl / (4.0 * prm.a_brake)
 
 
-def barrier_rows(dp: np.ndarray, dv: np.ndarray, prm: BarrierParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows ``n · u_i ≥ b`` for edges with ``Δp = p_i − p_j``, ``Δv = v_i − v_j`` ``(E, 3)``: ``(n, b, h)``."""
+def barrier_rows(
+    dp: np.ndarray, dv: np.ndarray, prm: BarrierParams, id_sign: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows ``n · u_i ≥ b`` for edges with ``Δp = p_i − p_j``, ``Δv = v_i − v_j`` ``(E, 3)``: ``(n, b, h)``.
+    ``id_sign (E,)``: ``sign(id_i − id_j)`` where the indices are known; it only matters for a pair at rest on
+    each other (``Δp = Δv = 0``), which is pushed apart along x, the higher index towards +x, the lower
+    towards −x, as the Hooke filter does (:func:`encircle.control.avoidance.coincident_direction`); without
+    it both would get +x and move together."""
     d = np.sqrt(np.einsum("ij,ij->i", dp, dp))
     d_safe = np.maximum(d, 1e-9)
     n = dp / d_safe[:, None]
     zero = d == 0.0
-    if zero.any():  # coincident: push along the relative velocity, else along x (deterministic)
+    if zero.any():  # coincident: push along the relative velocity, else along ±x by the indices (odd in the pair)
         sv = np.sqrt(np.einsum("ij,ij->i", dv[zero], dv[zero]))
-        nz = np.where(sv[:, None] > 0, dv[zero] / np.maximum(sv, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
+        sx = np.ones(int(zero.sum())) if id_sign is None else np.where(np.asarray(id_sign)[zero] >= 0, 1.0, -1.0)
+        fallback = sx[:, None] * np.array([1.0, 0.0, 0.0])
+        nz = np.where(sv[:, None] > 0, dv[zero] / np.maximum(sv, 1e-300)[:, None], fallback)
         n[zero] = nz
     ddot = np.einsum("ij,ij->i", n, dv)
     t, ac = prm.lag, prm.a_lag
@@ -178,17 +186,19 @@ class BrakingBarrier(AvoidanceFilter):
         i, j = pairs[:, 0], pairs[:, 1]
         recv = np.concatenate([i, j])
         src = np.concatenate([j, i])
-        return self._filter(u_nom, pos, vel, speed, recv, pos[src], vel[src])
+        return self._filter(u_nom, pos, vel, speed, recv, pos[src], vel[src], np.sign(recv - src))
 
     def edges(self, u_nom, own_pos, own_vel, recv, nb_pos, nb_vel, own_ids=None, nb_ids=None):
         own_pos, own_vel = np.asarray(own_pos, float), np.asarray(own_vel, float)
         speed = np.sqrt(np.einsum("ij,ij->i", own_vel, own_vel))
-        return self._filter(
-            u_nom, own_pos, own_vel, speed, np.asarray(recv, np.intp), np.asarray(nb_pos, float), np.asarray(nb_vel, float)
-        )
+        recv = np.asarray(recv, np.intp)
+        id_sign = None
+        if own_ids is not None and nb_ids is not None:
+            id_sign = np.sign(np.asarray(own_ids)[recv] - np.asarray(nb_ids))
+        return self._filter(u_nom, own_pos, own_vel, speed, recv, np.asarray(nb_pos, float), np.asarray(nb_vel, float), id_sign)
 
     # --------------------------------------------------------------------------------------------- the filter
-    def _filter(self, u_nom, own_pos, own_vel, own_speed, recv, nb_pos, nb_vel):
+    def _filter(self, u_nom, own_pos, own_vel, own_speed, recv, nb_pos, nb_vel, id_sign=None):
         prm = self.prm
         u = np.array(u_nom, dtype=float, copy=True)
         if len(recv) == 0:
@@ -201,7 +211,7 @@ class BrakingBarrier(AvoidanceFilter):
         if not keep.any():
             return u
         recv, dp = recv[keep], dp[keep]
-        n, b, h = barrier_rows(dp, own_vel[recv] - nb_vel[keep], prm)
+        n, b, h = barrier_rows(dp, own_vel[recv] - nb_vel[keep], prm, None if id_sign is None else id_sign[keep])
         self.rows += len(recv)
         self.last_min_h = float(h.min())
         slack = np.einsum("ij,ij->i", n, u[recv]) - b
