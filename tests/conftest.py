@@ -51,35 +51,51 @@ def rng():
 
 
 # ---------------------------------------------------------------------------------------------- pytest-xdist
-# scripts/test.sh runs the suite in a few worker processes (pytest-xdist, ``--dist loadgroup``): most of the
-# wall time is real-time missions that wait on the clock, not on a core. Every test keeps its module's
-# worker (module-scoped fixtures such as the shared SITL flight run once), except the docs' code blocks,
-# which are grouped per page (a page's blocks share a scratch folder and run in page order). The modules
-# that take longest go first, so that no long one starts last.
-_FIRST = (
+# scripts/test.sh runs the suite in a few worker processes (pytest-xdist, ``--dist loadgroup``). Every test
+# keeps its module's worker (module-scoped fixtures such as the shared SITL flight run once), except the
+# docs' code blocks, which are grouped per page (a page's blocks share a scratch folder and run in page
+# order). The modules and pages that fly live missions in real time (agent processes over mosquitto, the
+# ArduCopter SITL, the browser against a live swarm) form one group, so at most one live mission runs at a
+# time: two at once on two cores starve each other's 20 Hz loops (failsafes, late commands). That group is
+# the longest and goes first; the other workers take the CPU-bound tests beside it.
+LIVE = {
     "test_sitl.py",
     "test_swarm_mqtt.py",
-    "test_kernels_parallel.py",
-    "test_runner_bench.py",
-    "test_perception_loop.py",
-    "test_web.py",
     "test_swarm_faults.py",
-    "test_recon.py",
     "test_safety_mqtt.py",
-)
+    "test_stress_swarm.py",
+    "test_takeover.py",
+    "test_late_neighbour.py",
+    "test_recon_processes.py",
+    "test_web.py",
+    "test_recon_web.py",
+    "test_broker_limits.py",
+    "test_broker_security.py",
+    "test_mavlink_messages.py",
+}
+LIVE_PAGES = {"docs/swarm.md", "docs/web.md", "docs/flight.md"}
+_FIRST = ("test_kernels_parallel.py", "test_runner_bench.py", "test_perception_loop.py", "test_recon.py", "test_docs.py")
 
 
 def _group(item) -> str:
-    path = item.path.name
-    if path == "test_docs.py" and item.originalname == "test_code_block":
-        return "docs:" + item.callspec.id.split(":")[0]
-    return str(item.path)
+    name = item.path.name
+    if name == "test_docs.py" and item.originalname == "test_code_block":
+        page = item.callspec.id.split(":")[0]
+        return "live" if page in LIVE_PAGES else "docs:" + page
+    return "live" if name in LIVE else str(item.path)
 
 
 def pytest_collection_modifyitems(config, items):
     if not getattr(config.option, "numprocesses", None):
         return
+    groups = {id(item): _group(item) for item in items}
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(_group(item)))
-    rank = {name: k for k, name in enumerate(_FIRST)}
-    items.sort(key=lambda it: rank.get(it.path.name, len(_FIRST)))  # stable: each module keeps its order
+        item.add_marker(pytest.mark.xdist_group(groups[id(item)]))
+
+    def rank(item) -> int:
+        if groups[id(item)] == "live":
+            return 0
+        name = item.path.name
+        return 1 + (_FIRST.index(name) if name in _FIRST else len(_FIRST))
+
+    items.sort(key=rank)  # stable: each module keeps its order
