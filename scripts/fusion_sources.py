@@ -128,7 +128,9 @@ def main() -> None:
             }
             rw = raw[(raw[:, 2] == j) & (raw[:, 0] >= w0) & (raw[:, 0] < w0 + a.windows)]
             rawe = {
-                ids[int(m_recon[int(r)])]: float(np.hypot(rw[rw[:, 1] == r, 3] - rw[rw[:, 1] == r, 5], rw[rw[:, 1] == r, 4] - rw[rw[:, 1] == r, 6]).mean())
+                ids[int(m_recon[int(r)])]: float(
+                    np.hypot(rw[rw[:, 1] == r, 3] - rw[rw[:, 1] == r, 5], rw[rw[:, 1] == r, 4] - rw[rw[:, 1] == r, 6]).mean()
+                )
                 for r in np.unique(rw[:, 1])
             }
             if sel.any():

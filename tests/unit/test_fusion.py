@@ -91,3 +91,61 @@ def test_prediction_keeps_the_covariance_symmetric_positive(dt, q):
     x, P = predict_cv(np.array([0.0, 0.0, 1.0, -1.0]), np.diag([0.1, 0.2, 0.3, 0.4]), dt, q)
     assert np.allclose(P, P.T) and np.all(np.linalg.eigvalsh(P) > 0)
     assert np.allclose(x[:2], [dt, -dt])
+
+
+def test_a_biased_source_with_an_understated_covariance_does_not_pull_the_track():
+    """Source 0 sees the car in the middle of its image (σ 5 cm, unbiased) from the start; source 1 sees
+    it at the edge of its image from t = 2 s: 0.4 m off, and its covariance says σ 5 cm too (under-stated).
+    The fused track stays on source 0's estimate (the fast 1/tr P weights put it half-way, 0.2 m off) and
+    the consistency test counts source 1 as left out."""
+    f = TrackFuser(cues=np.array([[0.0, 0.0]]))
+    rng = np.random.default_rng(4)
+    for k in range(80):
+        t = 0.05 * k
+        truth = np.array([0.6 * t, 0.0])
+        f.add(_est(0, 3, t, truth + rng.normal(0, 0.01, 2), (0.6, 0.0), sig=0.05))
+        if t >= 2.0:
+            f.add(_est(1, 8, t, truth + [0.0, 0.4], (0.6, 0.0), sig=0.05))
+        if t >= 2.5:
+            e = f.for_label(0, t)
+            assert e is not None and e.sources == (0,)
+            assert np.linalg.norm(e.position - truth) < 0.05
+    assert f.rejected.get(1, 0) > 0 and f.rejected.get(0, 0) == 0
+
+
+def test_a_consistent_second_source_is_still_fused():
+    f = TrackFuser(cues=np.array([[0.0, 0.0]]))
+    f.add(_est(0, 3, 0.0, (0.0, 0.0), sig=0.05))
+    f.add(_est(1, 8, 0.0, (0.03, -0.02), sig=0.05))
+    e = f.for_label(0, 0.0)
+    assert e is not None and e.sources == (0, 1) and np.allclose(e.position, [0.015, -0.01], atol=0.01)
+    assert not f.rejected
+
+
+def test_three_sources_the_outlier_leaves():
+    from encircle.perception.fusion import consistent_sources
+
+    P = np.diag([0.05**2, 0.05**2, 0.02**2, 0.02**2])
+    xs = [np.array([0.0, 0.0, 1.0, 0.0]), np.array([0.02, 0.01, 1.0, 0.0]), np.array([0.5, 0.0, 1.0, 0.0])]
+    assert consistent_sources(xs, [P, P, P], FusionConfig().consistency_d2) == [0, 1]
+
+
+def test_covariance_intersection_never_worse_than_the_best_source():
+    """Optimal CI weights: a far less certain (but consistent) source gets ~no weight, and the fused
+    covariance is never larger than the best source's (the fast 1/tr weights made it larger)."""
+    x1, P1 = np.array([0.0, 0.0, 0.6, 0.0]), np.diag([0.03**2, 0.03**2, 0.02**2, 0.02**2])
+    x2, P2 = np.array([0.2, 0.0, 0.6, 0.0]), np.diag([0.15**2, 0.15**2, 0.1**2, 0.1**2])
+    x, P = covariance_intersection([x1, x2], [P1, P2])
+    assert np.linalg.det(P) <= np.linalg.det(P1) * (1 + 1e-6)
+    assert np.all(np.linalg.eigvalsh(P1 - P) >= -1e-9)
+    assert abs(x[0]) < 0.01
+
+
+@settings(max_examples=40, deadline=None)
+@given(s1=st.floats(0.01, 1.0), s2=st.floats(0.01, 1.0), r=st.floats(0.2, 5.0))
+def test_covariance_intersection_det_is_at_most_the_smaller_input(s1, s2, r):
+    P1 = np.diag([s1**2, (r * s1) ** 2, s1**2, s1**2])
+    P2 = np.diag([(r * s2) ** 2, s2**2, s2**2, s2**2])
+    _, P = covariance_intersection([np.zeros(4), np.ones(4)], [P1, P2])
+    assert np.linalg.det(P) <= min(np.linalg.det(P1), np.linalg.det(P2)) * (1 + 1e-6)
+    assert np.all(np.linalg.eigvalsh(P) > 0)

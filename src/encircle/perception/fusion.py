@@ -12,9 +12,20 @@ Choices (the paper is silent; each is documented in docs/design.md §7):
   measurements many times over (overconfident). A track keeps each source's newest estimate.
 * **Across sources: covariance intersection** (Julier & Uhlmann), because the estimates of two sources
   are correlated by an unknown amount (the same target manoeuvre enters both filters' process noise):
-  ``P⁻¹ = Σ wᵢ Pᵢ⁻¹``, ``P⁻¹x = Σ wᵢ Pᵢ⁻¹ xᵢ``, weights ``wᵢ ∝ 1/tr(Pᵢ)`` (the fast closed-form weights
-  of Niehsen 2002; Σ wᵢ = 1). CI never claims more certainty than the best source; with one source the
+  ``P⁻¹ = Σ wᵢ Pᵢ⁻¹``, ``P⁻¹x = Σ wᵢ Pᵢ⁻¹ xᵢ``, Σ wᵢ = 1, with the weight that **minimizes det P**
+  (Julier & Uhlmann's criterion; for two estimates a convex 1-D problem solved on the generalized
+  eigenvalues, more estimates fused pairwise from the most certain). Since ω ∈ {0, 1} is allowed, the
+  fused covariance is never larger than the best source's, and a source much less certain than another
+  gets ≈ no weight (the fast weights ∝ 1/tr Pᵢ of Niehsen 2002, used until 2026-12-15, gave it
+  tr P_best / Σ tr and made the fused covariance *larger* than the best source's). With one source the
   fused estimate *is* that source's estimate.
+* **Consistency test before fusing**: with two or more sources, each source's position (predicted to
+  the asked time) is tested against the fusion of the *others* with the χ² test (2 dof,
+  ``consistency_probability``) on the sum of both position covariances; the worst failing source is
+  left out and the test repeated. Two sources that contradict each other: the one in the track longest
+  without a break (the incumbent) is kept. So an estimate inconsistent with the rest — or whose
+  covariance under-states its error, e.g. a car at the image edge of another reconnaissance agent —
+  does not pull the fused track (counted per source: :attr:`TrackFuser.rejected`).
 * **Prediction (latency compensation) and covariance growth**: every source estimate is predicted from
   its time of validity to the asked time with the constant-velocity model and its white-acceleration
   process noise (``accel_psd``, m²/s³, :func:`encircle.perception.target_filter.process_noise`) — so
@@ -51,6 +62,7 @@ __all__ = [
     "SourceEstimate",
     "TrackFuser",
     "covariance_intersection",
+    "consistent_sources",
     "confident_acceleration",
     "heading_kf_step",
     "predict_cv",
@@ -61,6 +73,7 @@ __all__ = [
 class FusionConfig:
     accel_psd: float = 0.05  # m²/s³, the prediction's process noise
     gate_probability: float = 0.9973
+    consistency_probability: float | None = 0.99  # χ² test of each source against the others (None: off)
     min_gate_m: float = 1.0  # a gate never narrower than this (m), whatever the covariances say
     lost_after_s: float = 1.0
     source_timeout_s: float = 2.0
@@ -71,6 +84,12 @@ class FusionConfig:
     @property
     def gate_d2(self) -> float:
         return float(-2.0 * math.log(1.0 - self.gate_probability))  # chi-square, 2 dof, closed form
+
+    @property
+    def consistency_d2(self) -> float:
+        if self.consistency_probability is None:
+            return math.inf
+        return float(-2.0 * math.log(1.0 - self.consistency_probability))
 
 
 @dataclass(frozen=True)
@@ -114,6 +133,7 @@ class _Track:
     last_t: float = -math.inf  # newest time of validity
     last_x: np.ndarray = field(default_factory=lambda: np.zeros(4))
     lost_flagged: bool = False
+    since: dict[int, float] = field(default_factory=dict)  # per source: since when its current pair feeds the track
 
 
 def predict_cv(x: np.ndarray, P: np.ndarray, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
@@ -124,20 +144,81 @@ def predict_cv(x: np.ndarray, P: np.ndarray, dt: float, accel_psd: float) -> tup
     return F @ x, F @ P @ F.T + process_noise("cv", dt, accel_psd)
 
 
+def _ci_pair_weight(I1: np.ndarray, I2: np.ndarray) -> float:
+    """The ω ∈ [0, 1] minimizing det of ``(ω I1 + (1 − ω) I2)⁻¹`` (I = information matrices): with λₖ the
+    eigenvalues of ``I2⁻¹ (I1 − I2)``, ``f(ω) = −Σ log(1 + ω λₖ)`` is convex; its root of ``f′`` by bisection."""
+    lam = np.linalg.eigvals(np.linalg.solve(I2, I1 - I2)).real
+    if float(np.max(np.abs(lam))) < 1e-9:
+        return 0.5  # the same covariance: every ω gives the same det; the mean of the two
+
+    def df(w: float) -> float:
+        return float(-np.sum(lam / (1.0 + w * lam)))
+
+    if df(0.0) >= 0.0:
+        return 0.0
+    if df(1.0) <= 0.0:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if df(mid) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _ci_pair(x1: np.ndarray, P1: np.ndarray, x2: np.ndarray, P2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = x1.size
+    I1 = np.linalg.inv(P1 + np.eye(n) * 1e-12)
+    I2 = np.linalg.inv(P2 + np.eye(n) * 1e-12)
+    w = _ci_pair_weight(I1, I2)
+    info = w * I1 + (1.0 - w) * I2
+    Pf = np.linalg.inv(info)
+    return Pf @ (w * I1 @ x1 + (1.0 - w) * I2 @ x2), 0.5 * (Pf + Pf.T)
+
+
 def covariance_intersection(xs: list[np.ndarray], Ps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Fast covariance intersection of estimates with unknown correlation (weights ∝ 1/tr P)."""
+    """Covariance intersection of estimates with unknown correlation, the weight minimizing det P (two
+    estimates: exactly; more: pairwise, from the most certain, det P smallest, on)."""
     if len(xs) == 1:
         return xs[0].copy(), Ps[0].copy()
-    tr = np.array([max(float(np.trace(P)), 1e-12) for P in Ps])
-    w = (1.0 / tr) / np.sum(1.0 / tr)
-    n = xs[0].size
-    info, vec = np.zeros((n, n)), np.zeros(n)
-    for wi, x, P in zip(w, xs, Ps):
-        Pi = np.linalg.inv(P + np.eye(n) * 1e-9)
-        info += wi * Pi
-        vec += wi * Pi @ x
-    Pf = np.linalg.inv(info)
-    return Pf @ vec, 0.5 * (Pf + Pf.T)
+    order = sorted(range(len(xs)), key=lambda i: float(np.linalg.slogdet(Ps[i])[1]))
+    x, P = xs[order[0]].copy(), Ps[order[0]].copy()
+    for i in order[1:]:
+        x, P = _ci_pair(x, P, xs[i], Ps[i])
+    return x, P
+
+
+def consistent_sources(xs: list[np.ndarray], Ps: list[np.ndarray], d2_max: float, since: list[float] | None = None) -> list[int]:
+    """Indices of the estimates kept after the consistency test (module docstring): each position
+    against the covariance intersection of the others, χ² on the sum of the two position covariances;
+    the worst over ``d2_max`` leaves, then the test is repeated. Two that contradict each other: the one
+    with the smallest ``since`` (the incumbent; without ``since``, the smaller det P) stays."""
+    keep = list(range(len(xs)))
+    while len(keep) >= 2:
+        worst, worst_d2 = None, d2_max
+        if len(keep) == 2:
+            a, b = keep
+            d = xs[a][:2] - xs[b][:2]
+            d2 = float(d @ np.linalg.solve(Ps[a][:2, :2] + Ps[b][:2, :2], d))
+            if d2 > d2_max:
+                if since is not None and since[a] != since[b]:
+                    worst = b if since[a] < since[b] else a
+                else:
+                    worst = b if np.linalg.slogdet(Ps[a])[1] <= np.linalg.slogdet(Ps[b])[1] else a
+        else:
+            for i in keep:
+                others = [j for j in keep if j != i]
+                xo, Po = covariance_intersection([xs[j] for j in others], [Ps[j] for j in others])
+                d = xs[i][:2] - xo[:2]
+                d2 = float(d @ np.linalg.solve(Ps[i][:2, :2] + Po[:2, :2], d))
+                if d2 > worst_d2:
+                    worst, worst_d2 = i, d2
+        if worst is None:
+            break
+        keep.remove(worst)
+    return keep
 
 
 class TrackFuser:
@@ -153,6 +234,7 @@ class TrackFuser:
         self._ids = itertools.count()
         self.events: list[dict] = []
         self.received = 0
+        self.rejected: dict[int, int] = {}  # per source: fusions that left its estimate out (consistency test)
         self.t_start: float | None = None
         self._cache: dict[tuple[int, float], tuple] = {}  # target_state per (label, t), cleared by add()
 
@@ -175,6 +257,8 @@ class TrackFuser:
         self.pairs[(e.source, e.source_track)] = tid
         old = tr.per_source.get(e.source)
         if old is None or e.t >= old.t:
+            if old is None or old.source_track != e.source_track or e.t - old.t > self.cfg.lost_after_s:
+                tr.since[e.source] = e.t  # a new pair, or back after a break: not the incumbent any more
             tr.per_source[e.source] = e
         if e.t >= tr.last_t:
             tr.last_t, tr.last_x = e.t, e.x.copy()
@@ -246,6 +330,12 @@ class TrackFuser:
             srcs.append(s)
         if not xs:
             return None
+        if len(xs) >= 2 and self.cfg.consistency_probability is not None:
+            keep = consistent_sources(xs, Ps, self.cfg.consistency_d2, [tr.since.get(s, tr.born) for s in srcs])
+            if len(keep) < len(xs):
+                for i in set(range(len(xs))) - set(keep):
+                    self.rejected[srcs[i]] = self.rejected.get(srcs[i], 0) + 1
+                xs, Ps, srcs = [xs[i] for i in keep], [Ps[i] for i in keep], [srcs[i] for i in keep]
         x, P = covariance_intersection(xs, Ps)
         return x, P, tuple(sorted(srcs))
 
