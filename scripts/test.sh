@@ -61,13 +61,22 @@ fi
 # the whole suite runs in ENCIRCLE_TEST_WORKERS pytest-xdist workers (default 3 on any machine: most of the time is
 # real-time missions waiting on the clock; 0 = one process), each test module in one worker (tests/conftest.py),
 # and prints the 25 slowest tests
+# The ArduCopter SITL flight (tests/integration/test_sitl.py) then runs alone: its checks skip themselves when
+# the machine is too loaded for the agents to keep their periods, which the workers beside it would cause.
 xdist=()
 workers="${ENCIRCLE_TEST_WORKERS:-3}"
+sitl=tests/integration/test_sitl.py
 if [ $whole = 1 ] && [ "$workers" != 0 ]; then
-  xdist=(-n "$workers" --dist loadgroup --durations=25)
+  xdist=(-n "$workers" --dist loadgroup --durations=25 --ignore="$sitl")
 fi
 "$venv/bin/python" -m pytest -q "${xdist[@]}" "$@"
 rc=$?
+if [ ${#xdist[@]} -gt 0 ]; then
+  echo "the SITL flight, alone: $sitl"
+  "$venv/bin/python" -m pytest -q "$sitl"
+  src=$?
+  [ $rc -eq 0 ] && rc=$src
+fi
 if [ $whole = 1 ]; then
   wait $lint_pid || lint_rc=1
   echo "ruff check, ruff format --check, mypy: $([ $lint_rc = 0 ] && echo passed || echo FAILED)"
