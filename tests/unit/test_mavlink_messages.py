@@ -21,6 +21,7 @@ from encircle.flight.mavlink import (
     COPTER_MODES,
     MAV_FRAME_LOCAL_NED,
     ArduPilotLink,
+    FlightError,
     PX4Link,
     _Sample,
     accel_target_fields,
@@ -157,6 +158,20 @@ def test_px4_custom_modes():
     w.tx.set_mode_send(1, 1, link.mode_number("OFFBOARD"))  # base_mode MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     (m,) = w.decode()
     assert m.base_mode == 1 and m.custom_mode >> 16 & 0xFF == 6
+
+
+def test_mode_tables_per_autopilot_and_unknown_modes():
+    """Each autopilot names its own custom modes; an unknown number prints as such, an unknown name is an error."""
+    ap = ArduPilotLink("udp:127.0.0.1:1", DEFAULT_ORIGIN)
+    px = PX4Link("udp:127.0.0.1:1", DEFAULT_ORIGIN)
+    assert ap.mode_name(ap.mode_number("GUIDED")) == "GUIDED" and ap.mode_number("GUIDED") == 4
+    assert px.mode_name(px.mode_number("AUTO.LAND")) == "AUTO.LAND"
+    assert ap.mode_name(99) == "MODE99" and px.mode_name(0x7) == "MODE0x7" and ap.mode_name(None) == "?"
+    assert (ap.hover_param, px.hover_param) == ("MOT_THST_HOVER", "MPC_THR_HOVER")
+    with pytest.raises(FlightError, match="no mode 'OFFBOARD' on ardupilot"):
+        ap.mode_number("OFFBOARD")
+    with pytest.raises(FlightError, match="no mode 'GUIDED' on px4"):
+        px.mode_number("GUIDED")
 
 
 def test_ardupilot_modes_and_bridge_parameters():

@@ -46,6 +46,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -556,11 +557,23 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------------------------------ modes
 
+    #: the autopilot's custom-mode numbers by name and back; unknown numbers print as ``mode_format``
+    mode_numbers: ClassVar[dict[str, int]] = {}
+    mode_names: ClassVar[dict[int, str]] = {}
+    mode_format: ClassVar[str] = "MODE{}"
+    #: the parameter in which the autopilot keeps (and learns in flight) its hover thrust
+    hover_param: ClassVar[str | None] = None
+
     def mode_name(self, custom_mode: int | None) -> str:
-        return "?" if custom_mode is None else str(custom_mode)
+        if custom_mode is None:
+            return "?"
+        return self.mode_names.get(custom_mode, self.mode_format.format(custom_mode))
 
     def mode_number(self, name: str) -> int:
-        raise NotImplementedError
+        try:
+            return self.mode_numbers[name]
+        except KeyError:
+            raise FlightError(f"{self.name}: no mode {name!r} on {self.kind} ({', '.join(sorted(self.mode_numbers))})") from None
 
     def set_mode(self, name: str, timeout_s: float = 5.0, retries: int = 3) -> None:
         """Ask for mode ``name`` and wait until the HEARTBEAT shows it."""
@@ -677,7 +690,12 @@ class MavlinkLink:
         self.refresh_hover(force=True)
 
     def refresh_hover(self, force: bool = False) -> None:
-        """The hover thrust from the autopilot's parameter (learned by it in flight)."""
+        """The hover thrust from the autopilot's parameter ``hover_param`` (learned by it in flight)."""
+        if self.hover_param is None:
+            return
+        h = self.get_param(self.hover_param)
+        if h is not None and 0.05 < h < 0.95:
+            self.hover = float(h)
 
     # ------------------------------------------------------------------------------------------ flight
 
@@ -960,19 +978,14 @@ class ArduPilotLink(MavlinkLink):
     land_mode = "LAND"
     rtl_mode = "RTL"
     hold_mode = "BRAKE"
+    mode_numbers = COPTER_MODES
+    mode_names = COPTER_MODE_NAMES
+    hover_param = "MOT_THST_HOVER"  # ArduCopter learns it in flight
 
     #: GCS failsafe (the agent's HEARTBEAT missing FS_GCS_TIMEOUT s): 5 = land where it is (in a swarm a
     #: return-to-launch climbs and crosses the others' paths)
     FS_GCS_ENABLE = 5
     FS_GCS_TIMEOUT = 3.0
-
-    def mode_name(self, custom_mode: int | None) -> str:
-        if custom_mode is None:
-            return "?"
-        return COPTER_MODE_NAMES.get(custom_mode, f"MODE{custom_mode}")
-
-    def mode_number(self, name: str) -> int:
-        return COPTER_MODES[name]
 
     def bridge_params(self) -> dict[str, float]:
         p: dict[str, float] = {"FS_GCS_ENABLE": self.FS_GCS_ENABLE, "FS_GCS_TIMEOUT": self.FS_GCS_TIMEOUT}
@@ -996,12 +1009,6 @@ class ArduPilotLink(MavlinkLink):
             if old is not None:  # keep the user's other GUID_OPTIONS bits
                 self.extra_params.setdefault("GUID_OPTIONS", float(int(old) | 8))
         super()._apply_params()
-
-    def refresh_hover(self, force: bool = False) -> None:
-        """The starting hover thrust: ``MOT_THST_HOVER`` (which ArduCopter itself learns in flight)."""
-        h = self.get_param("MOT_THST_HOVER")
-        if h is not None and 0.05 < h < 0.95:
-            self.hover = float(h)
 
     def takeoff(self, pos_ned: np.ndarray, yaw: float, timeout_s: float = 60.0) -> None:
         """GUIDED, arm, MAV_CMD_NAV_TAKEOFF to the start point's height above home; wait until there."""
@@ -1033,17 +1040,13 @@ class PX4Link(MavlinkLink):
     land_mode = "AUTO.LAND"
     rtl_mode = "AUTO.RTL"
     hold_mode = "AUTO.LOITER"
+    mode_numbers = {k: px4_custom_mode(k) for k in PX4_MODES}
+    mode_names = PX4_MODE_NAMES
+    mode_format = "MODE{:#x}"
+    hover_param = "MPC_THR_HOVER"
     #: set-points streamed before asking for OFFBOARD (PX4 needs > 2 Hz for a while first)
     PRESTREAM_S = 1.0
     COM_OF_LOSS_T = 1.0
-
-    def mode_name(self, custom_mode: int | None) -> str:
-        if custom_mode is None:
-            return "?"
-        return PX4_MODE_NAMES.get(custom_mode, f"MODE{custom_mode:#x}")
-
-    def mode_number(self, name: str) -> int:
-        return px4_custom_mode(name)
 
     def bridge_params(self) -> dict[str, float]:
         p = {"COM_OF_LOSS_T": self.COM_OF_LOSS_T}
@@ -1052,12 +1055,6 @@ class PX4Link(MavlinkLink):
 
     def ekf_ok(self) -> bool:
         return self._pos is not None  # PX4 publishes GLOBAL_POSITION_INT only with a valid global estimate
-
-    def refresh_hover(self, force: bool = False) -> None:
-        """The starting hover thrust: ``MPC_THR_HOVER``."""
-        h = self.get_param("MPC_THR_HOVER")
-        if h is not None and 0.05 < h < 0.95:
-            self.hover = float(h)
 
     def takeoff(self, pos_ned: np.ndarray, yaw: float, timeout_s: float = 60.0) -> None:
         alt = float(-pos_ned[2])
