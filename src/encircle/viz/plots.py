@@ -4,7 +4,7 @@ total/X/Y per group (Fig. 7), roll and pitch (Fig. 8), and the minimum pair dist
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -119,14 +119,14 @@ def plot_attitude(res: SimResult, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_min_distance(res: SimResult, path: Path) -> None:
-    m, log = res.mission, res.log
-    a = m.scenario.avoidance
+def draw_min_distance(res: SimResult, t: np.ndarray, curves: list[tuple[np.ndarray, str, dict[str, Any]]], path: Path) -> None:
+    """The minimum-distance figure: ``curves`` (values over ``t``, label, line style) against Rs and Rc."""
+    a = res.mission.scenario.avoidance
+    Rc = res.mission.scenario.max_Rc_m
     fig, ax = plt.subplots(figsize=(8, 3.2))
-    if m.n > 1:
-        ax.plot(log.t, log.nn_dist.min(axis=1), "k", lw=1.2, label="min pair distance")
+    for y, label, style in curves:
+        ax.plot(t, y, label=label, **style)
     ax.axhline(a.Rs_m, color="r", ls="--", lw=1, label=f"Rs = {a.Rs_m} m")
-    Rc = m.scenario.max_Rc_m
     ax.axhline(Rc, color="orange", ls=":", lw=1, label=f"Rc = {Rc:g} m")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("distance (m)")
@@ -137,6 +137,12 @@ def plot_min_distance(res: SimResult, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_min_distance(res: SimResult, path: Path) -> None:
+    log = res.log
+    curves = [(log.nn_dist.min(axis=1), "min pair distance", {"color": "k", "lw": 1.2})] if res.mission.n > 1 else []
+    draw_min_distance(res, log.t, curves, path)
 
 
 def write_figures(res: SimResult, folder: Path) -> list[Path]:

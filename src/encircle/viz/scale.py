@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
-from encircle.viz.plots import GROUP_COLORS
+from encircle.viz.plots import GROUP_COLORS, draw_min_distance
 
 if TYPE_CHECKING:
     from encircle.sim.log import SimResult
@@ -153,23 +153,13 @@ def plot_attitude(res: SimResult, d: FigureData, path: Path) -> None:
 
 
 def plot_min_distance(res: SimResult, d: FigureData, path: Path) -> None:
-    a = res.mission.scenario.avoidance
-    fig, ax = plt.subplots(figsize=(8, 3.2))
+    curves = []
     if d.n > 1:
-        ax.plot(d.t, d.nn_min, "k", lw=1.2, label="min pair distance")
-        ax.plot(d.t, d.nn_p5, color="0.5", lw=1, label="5th percentile of nearest distance")
-    Rc = res.mission.scenario.max_Rc_m
-    ax.axhline(a.Rs_m, color="r", ls="--", lw=1, label=f"Rs = {a.Rs_m} m")
-    ax.axhline(Rc, color="orange", ls=":", lw=1, label=f"Rc = {Rc:g} m")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("distance (m)")
-    ax.set_title(f"minimum distance between quadrotors: {res.min_distance_m:.3f} m", fontsize=9)
-    ax.set_ylim(0, max(4 * Rc, 1))
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        curves = [
+            (d.nn_min, "min pair distance", {"color": "k", "lw": 1.2}),
+            (d.nn_p5, "5th percentile of nearest distance", {"color": "0.5", "lw": 1}),
+        ]
+    draw_min_distance(res, d.t, curves, path)
 
 
 def write_scale_figures(res: SimResult, d: FigureData, folder: Path) -> list[Path]:
