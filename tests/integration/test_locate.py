@@ -29,6 +29,12 @@ def _camera(path):
     path.write_text(yaml.safe_dump({"width": 640, "height": 480, "hfov_deg": 70.0, "tilt_deg": 45.0, "target_height_m": 1.5}))
 
 
+def _locate_cli(d, out, *extra, camera="cam.yaml"):
+    """``encircle locate`` on the frames, telemetry and camera file in folder ``d``, writing ``out``."""
+    args = ["locate", "--frames", str(d / "frames"), "--telemetry", str(d / "tel.csv"), "--camera", str(d / camera)]
+    return CliRunner().invoke(app, [*args, "--out", str(out), *extra])
+
+
 def test_telemetry_interpolation_and_errors(tmp_path):
     t = np.array([0.0, 0.05, 0.1, 0.5, 0.55])
     ned = np.column_stack([np.arange(5.0), np.zeros(5), -10 * np.ones(5)])
@@ -55,20 +61,7 @@ def test_input_errors_are_clear_and_write_nothing(tmp_path):
     with pytest.raises(LocateError, match="missing column 'lon_deg'"):
         load_telemetry(tmp_path / "bad.csv")
     (tmp_path / "cam2.yaml").write_text("width: 640\nheight: 480\n")
-    r = CliRunner().invoke(
-        app,
-        [
-            "locate",
-            "--telemetry",
-            str(tmp_path / "tel.csv"),
-            "--camera",
-            str(tmp_path / "cam2.yaml"),
-            "--frames",
-            str(tmp_path / "frames"),
-            "--out",
-            str(tmp_path / "out"),
-        ],
-    )
+    r = _locate_cli(tmp_path, tmp_path / "out", camera="cam2.yaml")
     assert r.exit_code == 2 and "hfov_deg" in r.output
     assert not (tmp_path / "out").exists()
 
@@ -96,24 +89,7 @@ def test_locate_pipeline_on_rendered_frames(tmp_path):
     errs = {}
     for mode in ("centre", "box-fit"):
         out = tmp_path / f"out-{mode}"
-        r = CliRunner().invoke(
-            app,
-            [
-                "locate",
-                "--frames",
-                str(tmp_path / "frames"),
-                "--telemetry",
-                str(tmp_path / "tel.csv"),
-                "--camera",
-                str(tmp_path / "cam.yaml"),
-                "--out",
-                str(out),
-                "--origin",
-                "39.0,117.0,0.0",
-                "--localize",
-                mode,
-            ],
-        )
+        r = _locate_cli(tmp_path, out, "--origin", "39.0,117.0,0.0", "--localize", mode)
         assert r.exit_code == 0, r.output
         rows = list(csv.DictReader((out / "detections.csv").open()))
         assert len(rows) >= 0.8 * len(times)
@@ -132,22 +108,7 @@ def test_locate_pipeline_on_rendered_frames(tmp_path):
     assert np.mean(errs["box-fit"]) < 0.2 and np.mean(errs["box-fit"]) < 0.5 * np.mean(
         errs["centre"]
     )  # measured 0.105 vs 0.550 m
-    bad = CliRunner().invoke(
-        app,
-        [
-            "locate",
-            "--frames",
-            str(tmp_path / "frames"),
-            "--telemetry",
-            str(tmp_path / "tel.csv"),
-            "--camera",
-            str(tmp_path / "cam.yaml"),
-            "--out",
-            str(tmp_path / "x"),
-            "--localize",
-            "nope",
-        ],
-    )
+    bad = _locate_cli(tmp_path, tmp_path / "x", "--localize", "nope")
     assert bad.exit_code != 0 and "--localize" in bad.output and not (tmp_path / "x").exists()
     tracks = list(csv.DictReader((out / "tracks.csv").open()))
     assert tracks and abs(float(tracks[-1]["vn_mps"]) - 0.8) < 0.4
