@@ -32,6 +32,14 @@ from encircle.dynamics.rigid_body import RigidBody, RigidBodyParams
 from encircle.frames import GRAVITY
 from encircle.kernels.attitude import finalize_kernel, finalize_kernel_parallel
 from encircle.kernels.consensus import consensus_kernel, nominal_kernel, nominal_kernel_parallel
+from encircle.kernels.glue import (
+    gather3_kernel,
+    gather3_kernel_parallel,
+    rotate_kernel,
+    rotate_kernel_parallel,
+    slot_track_kernel,
+    slot_track_kernel_parallel,
+)
 from encircle.kernels.hooke import (
     form_code,
     hooke_edges_kernel,
@@ -372,6 +380,28 @@ class FastRigidBody(RigidBody):
         return SwarmState(P, V, E, W), StepInfo(max_attitude_step=max_step)
 
 
+# ------------------------------------------------------------------------------------- simulator glue
+def fast_gather3(p, v, a, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(p[idx], v[idx], a[idx])`` of three ``(M, 3)`` arrays (:mod:`encircle.kernels.glue`)."""
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    k = gather3_kernel_parallel if use_parallel(len(idx)) else gather3_kernel
+    return k(_f64(p), _f64(v), _f64(a), idx)
+
+
+def fast_rotate(o, group, c, s, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The formation offsets of slots ``o (S, 2)`` turned per group (:func:`encircle.kernels.glue.rotate_kernel`)."""
+    o = _f64(o)
+    k = rotate_kernel_parallel if use_parallel(len(o)) else rotate_kernel
+    return k(o, np.ascontiguousarray(group, dtype=np.int64), _f64(c), _f64(s), _f64(w))
+
+
+def fast_slot_track(pos, tp, idx, rho, hunter) -> tuple[np.ndarray, np.ndarray]:
+    """The logged slots and tracking errors (:func:`encircle.kernels.glue.slot_track_kernel`)."""
+    pos = _f64(pos)
+    k = slot_track_kernel_parallel if use_parallel(len(pos)) else slot_track_kernel
+    return k(pos, _f64(tp), np.ascontiguousarray(idx, dtype=np.int64), _f64(rho), np.ascontiguousarray(hunter, dtype=np.bool_))
+
+
 # ------------------------------------------------------------------------------------- warm-up
 def warmup(parallel: bool = False) -> float:
     """Compile (or load from the on-disk cache) every kernel on a tiny input; returns the seconds taken.
@@ -425,3 +455,7 @@ def _warm_once() -> None:
     sp, _ = fast_finalize(cfg, u, vel, np.zeros(6), 1.2)
     fast_finalize(cfg, u, vel, np.zeros(6), None)
     FastRigidBody().step(SwarmState.at_rest(pos), sp, 0.05)
+    idx = np.array([0, 1, 1, 0, 2, 2])
+    fast_gather3(pos[:3], vel[:3], z[:3], idx)
+    fast_rotate(pos[:, :2], idx, o[:3], o[:3], o[:3])
+    fast_slot_track(pos, pos[:3], idx, z, np.ones(6, bool))

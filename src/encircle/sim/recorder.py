@@ -10,6 +10,7 @@ import numpy as np
 from encircle.config.scenario import Scenario
 from encircle.control.law import Command, FormationRef
 from encircle.dynamics.base import StepInfo, SwarmState
+from encircle.sim.compiled import compiled
 from encircle.sim.distances import nearest_and_close_pairs
 from encircle.sim.log import SimResult
 from encircle.sim.mission import Mission
@@ -64,8 +65,13 @@ class Recorder:
         self.distance_s += time.perf_counter() - d0
         if k % self.dec:
             return
-        slot = truth.p[self._tgt] + formation.p
-        slot[~self.m.hunter] = np.nan
+        fast = compiled(len(state.pos))
+        if fast is not None:  # one pass (encircle.kernels.glue): the same numbers
+            slot, track_err = fast.fast_slot_track(state.pos, truth.p, self._tgt, formation.p, self.m.hunter)
+        else:
+            slot = truth.p[self._tgt] + formation.p
+            slot[~self.m.hunter] = np.nan
+            track_err = np.hypot(state.pos[:, 0] - slot[:, 0], state.pos[:, 1] - slot[:, 1])
         self.log.write(  # one record (sim.log: the store decides where it goes)
             k // self.dec,
             t=t,
@@ -76,7 +82,7 @@ class Recorder:
             slot=slot,
             target_pos=truth.p,
             target_vel=truth.v,
-            track_err=np.hypot(state.pos[:, 0] - slot[:, 0], state.pos[:, 1] - slot[:, 1]),
+            track_err=track_err,
             nn_dist=nn,
             phase=phase,
             limited=cmd.limited,

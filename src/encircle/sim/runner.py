@@ -31,6 +31,7 @@ import numpy as np
 from encircle.config.scenario import Scenario
 from encircle.control.law import Gains, HoldRef, LawInputs, OwnState, SharedEdges, TargetRef, command_step
 from encircle.dynamics.base import SwarmState
+from encircle.sim.compiled import compiled
 from encircle.sim.law_setup import build_control_law
 from encircle.sim.log import SimResult
 from encircle.sim.mission import Mission, build_mission
@@ -68,7 +69,10 @@ class References:
 
     def __call__(self, k: int, t: float, state: SwarmState, truth: TargetTruth, p_meas: np.ndarray) -> tuple[TargetRef, HoldRef]:
         m, i = self.m, self.tgt
-        chi = TargetRef(truth.p[i], truth.v[i], truth.a[i])
+        fast = compiled(len(i))
+        chi = (
+            TargetRef(*fast.fast_gather3(truth.p, truth.v, truth.a, i)) if fast else TargetRef(truth.p[i], truth.v[i], truth.a[i])
+        )
         if self.perception is not None:
             chi = self._perceive(k, t, state, truth, p_meas) or chi
         elif self.estimator is not None:
@@ -105,7 +109,7 @@ def simulate(
     T = scn.control.period_s
     K = int(round(scn.duration_s / T))
     law = build_control_law(scn, m)
-    sensor = OwnStateSensor(scn.noise, m.n, rng, T)
+    sensor = OwnStateSensor(scn.noise, m.n, rng, T, prefetch=True)  # large swarms: next period's noise drawn beside
     book = SlotBook(m)
     refs = References(scn, m, rng, target_estimator)
     rec = Recorder(scn, m, K)
@@ -114,13 +118,25 @@ def simulate(
     if initial_velocity is not None:
         state.vel[:] = initial_velocity
     targets = TargetSet(m.targets)
-    last_psi = targets.initial_heading.copy()
     m.vehicle.reset()
+    try:
+        rec = _periods(K, T, m, law, sensor, book, refs, rec, gains, edges, state, targets, progress)
+    finally:
+        sensor.close()
+    extra: dict[str, object] = {} if refs.perception is None else {"perception": refs.perception}
+    if law.deadlock is not None:
+        extra["deadlock"] = law.deadlock.counters()
+    return rec.result(time.perf_counter() - wall0, extra)
+
+
+def _periods(K, T, m, law, sensor, book, refs, rec, gains, edges, state, targets, progress) -> Recorder:
+    """The K periods of :func:`simulate` (the module docstring's steps)."""
+    last_psi = targets.initial_heading.copy()
     for k in range(K):
         t = k * T
         truth = targets.at(t, last_psi)  # 1
         last_psi = truth.psi if truth.psi is not None else last_psi
-        p_meas, v_meas, _ = sensor.measure(state.pos, state.vel, state.euler)  # 2
+        p_meas, v_meas = sensor.measure_pv(state.pos, state.vel)  # 2 (the attitude's noise is drawn, not used)
         target, hold = refs(k, t, state, truth, p_meas)  # 3
         if refs.headings is None:  # 4
             formation = metric_formation = book.offsets(t, truth, p_meas)
@@ -136,7 +152,4 @@ def simulate(
         rec.vehicle(info, time.perf_counter() - v0)
         if progress is not None:
             progress(k + 1, K)
-    extra: dict[str, object] = {} if refs.perception is None else {"perception": refs.perception}
-    if law.deadlock is not None:
-        extra["deadlock"] = law.deadlock.counters()
-    return rec.result(time.perf_counter() - wall0, extra)
+    return rec

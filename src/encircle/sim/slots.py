@@ -19,6 +19,7 @@ import numpy as np
 from encircle.config.scenario import ArcBehindFormation, CircleFormation, LineBehindFormation, OffsetsFormation
 from encircle.control import formations as F
 from encircle.control.law import FormationRef
+from encircle.sim.compiled import compiled
 from encircle.sim.mission import Mission
 from encircle.sim.targets import TargetSet, TargetTruth
 
@@ -160,6 +161,9 @@ class SlotBook:
     def _rotate(o: np.ndarray, group: np.ndarray, theta: np.ndarray, rate: np.ndarray):
         """``(ϱ, ϱ̇, ϱ̈)`` ``(S, 3)`` of body offsets ``o (S, 2)`` whose groups turn by ``theta`` at ``rate``:
         ``o Rᵀ``, ``ω o R'ᵀ``, ``0 · o R'ᵀ − ω² o Rᵀ`` (the arithmetic of ``formations._rot``)."""
+        fast = compiled(len(o))
+        if fast is not None:  # one pass over the slots, the same arithmetic (encircle.kernels.glue)
+            return fast.fast_rotate(o, group, np.cos(theta), np.sin(theta), rate)
         c, s, w = np.cos(theta)[group], np.sin(theta)[group], rate[group]
         o0, o1 = o[:, 0], o[:, 1]
         S = len(o)
