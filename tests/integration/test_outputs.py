@@ -355,3 +355,36 @@ def test_a_streamed_logs_own_temporary_folder_goes_with_it():
     del res
     gc.collect()
     assert not os.path.exists(d)
+
+
+def test_pieces_the_writer_thread_cannot_allocate_fail_the_run(monkeypatch):
+    """The streamed log's pieces are allocated by its writer thread (off the simulator's): a MemoryError
+    there ends the run with that error, not with a simulator waiting for a piece forever."""
+    monkeypatch.setattr(stream_mod, "PIECE_ROWS", 7 * 5)
+    calls = []
+
+    def alloc(*a):
+        calls.append(a)
+        if len(calls) == 2:  # the second piece: the first is already being filled
+            raise MemoryError("no room for a piece")
+        return alloc_log(*a)
+
+    monkeypatch.setattr(stream_mod, "alloc_log", alloc)
+    with pytest.raises(MemoryError, match="no room"):
+        simulate(load_scenario("paper-encircle-5v1", {**FAST, "log.store": "stream"}))
+
+
+def test_parquet_tables_keep_row_group_statistics_of_time_only(tmp_path):
+    """Row-group min/max of the time column (what a reader skips row groups by); the other columns' would
+    cost a quarter of the encoding."""
+    import pyarrow.parquet as pq
+
+    d = tmp_path / "run"
+    res = simulate(load_scenario("paper-encircle-5v1", {**FAST, "duration_s": 1.0}))
+    write_run(res, compute_metrics(res), d, plots=False, animation=False)
+    meta = pq.ParquetFile(table_path(d, "timeseries")).metadata
+    names = meta.schema.names
+    rg = meta.row_group(0)
+    t = rg.column(names.index("t_s")).statistics
+    assert t is not None and t.has_min_max and t.min == 0.0 and t.max > 0.9
+    assert all(not (rg.column(i).is_stats_set and rg.column(i).statistics.has_min_max) for i in range(len(names)) if names[i] != "t_s")

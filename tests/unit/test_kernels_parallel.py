@@ -224,3 +224,13 @@ def test_output_kernels_are_the_numpy_expressions():
     assert closer.sum() > 1000
     np.testing.assert_array_equal(D, D0)
     np.testing.assert_array_equal(T, T0)
+
+
+def test_the_parallel_cell_hash_is_the_serial_one(two_threads):
+    """``build_cell_hash_parallel`` (cells and keys over the threads, the counting sort serial): the same
+    order, sorted cells and bucket starts, also with negative coordinates and agents sharing a cell."""
+    rng = np.random.default_rng(5)
+    pos = np.concatenate([rng.uniform(-200, 200, (20_000, 3)), np.zeros((50, 3)), rng.normal(0, 0.1, (50, 3))])
+    for h in (0.7, 4.0, 37.0):
+        for a, b in zip(hooke.build_cell_hash(pos, h), hooke.build_cell_hash_parallel(pos, h)):
+            np.testing.assert_array_equal(a, b)

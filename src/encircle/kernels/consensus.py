@@ -181,7 +181,7 @@ def nominal_kernel_parallel(
     same order as the single-thread scatter over edges — the same numbers, bit for bit."""
     M = pos.shape[0]
     first, order = receiver_rows(recv, M)
-    u = np.zeros((M, 3))
+    u = np.empty((M, 3))  # every element written below (np.zeros would be a parallel region of its own)
     for i in prange(M):
         for a in range(2):
             spa = 0.0

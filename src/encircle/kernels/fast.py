@@ -65,6 +65,12 @@ from encircle.kernels.rigid_body import rigid_body_kernel, rigid_body_kernel_par
 PARALLEL_MIN_N = int(os.environ.get("ENCIRCLE_PARALLEL_MIN_N", "4000"))
 
 
+#: the simulator's glue kernels (:mod:`encircle.kernels.glue`: gathers and a few products per agent, memory
+#: bound, tens of microseconds at 10,000 agents) run their parallel twins from this many agents only: below,
+#: a parallel region's fork and join cost about what the second thread saves
+GLUE_PARALLEL_MIN_N = 50_000
+
+
 def use_parallel(n: int) -> bool:
     """Whether a kernel over ``n`` agents runs its parallel variant (:data:`PARALLEL_MIN_N`, numba's threads)."""
     return n >= PARALLEL_MIN_N and numba.get_num_threads() > 1
@@ -381,24 +387,28 @@ class FastRigidBody(RigidBody):
 
 
 # ------------------------------------------------------------------------------------- simulator glue
+def _glue_parallel(n: int) -> bool:
+    return n >= max(PARALLEL_MIN_N, GLUE_PARALLEL_MIN_N) and numba.get_num_threads() > 1
+
+
 def fast_gather3(p, v, a, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(p[idx], v[idx], a[idx])`` of three ``(M, 3)`` arrays (:mod:`encircle.kernels.glue`)."""
     idx = np.ascontiguousarray(idx, dtype=np.int64)
-    k = gather3_kernel_parallel if use_parallel(len(idx)) else gather3_kernel
+    k = gather3_kernel_parallel if _glue_parallel(len(idx)) else gather3_kernel
     return k(_f64(p), _f64(v), _f64(a), idx)
 
 
 def fast_rotate(o, group, c, s, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The formation offsets of slots ``o (S, 2)`` turned per group (:func:`encircle.kernels.glue.rotate_kernel`)."""
     o = _f64(o)
-    k = rotate_kernel_parallel if use_parallel(len(o)) else rotate_kernel
+    k = rotate_kernel_parallel if _glue_parallel(len(o)) else rotate_kernel
     return k(o, np.ascontiguousarray(group, dtype=np.int64), _f64(c), _f64(s), _f64(w))
 
 
 def fast_slot_track(pos, tp, idx, rho, hunter) -> tuple[np.ndarray, np.ndarray]:
     """The logged slots and tracking errors (:func:`encircle.kernels.glue.slot_track_kernel`)."""
     pos = _f64(pos)
-    k = slot_track_kernel_parallel if use_parallel(len(pos)) else slot_track_kernel
+    k = slot_track_kernel_parallel if _glue_parallel(len(pos)) else slot_track_kernel
     return k(pos, _f64(tp), np.ascontiguousarray(idx, dtype=np.int64), _f64(rho), np.ascontiguousarray(hunter, dtype=np.bool_))
 
 
@@ -406,17 +416,17 @@ def fast_slot_track(pos, tp, idx, rho, hunter) -> tuple[np.ndarray, np.ndarray]:
 def warmup(parallel: bool = False) -> float:
     """Compile (or load from the on-disk cache) every kernel on a tiny input; returns the seconds taken.
     ``parallel``: the ``parallel=True`` variants too (what swarms of :data:`PARALLEL_MIN_N` agents and more run)."""
-    global PARALLEL_MIN_N
+    global PARALLEL_MIN_N, GLUE_PARALLEL_MIN_N
     t0 = time.perf_counter()
-    old = PARALLEL_MIN_N
+    old = PARALLEL_MIN_N, GLUE_PARALLEL_MIN_N
     try:
-        PARALLEL_MIN_N = 1 << 62  # the single-thread kernels
+        PARALLEL_MIN_N = GLUE_PARALLEL_MIN_N = 1 << 62  # the single-thread kernels
         _warm_once()
         if parallel and numba.get_num_threads() > 1:
-            PARALLEL_MIN_N = 0
+            PARALLEL_MIN_N = GLUE_PARALLEL_MIN_N = 0
             _warm_once()
     finally:
-        PARALLEL_MIN_N = old
+        PARALLEL_MIN_N, GLUE_PARALLEL_MIN_N = old
     return time.perf_counter() - t0
 
 

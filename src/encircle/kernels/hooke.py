@@ -183,6 +183,67 @@ def build_cell_hash(pos, h):
     return order, cells_sorted, start, T
 
 
+#: the parallel kernels build their hash with :func:`build_cell_hash_parallel` from this many agents (below,
+#: the serial build, ≈ 8 ns per agent, costs less than the two parallel regions' forks and joins)
+HASH_PARALLEL_MIN_N = 50_000
+
+
+@njit(cache=True, nogil=True)
+def _cell_hash_for(pos, h):
+    """The hash of a parallel kernel: :func:`build_cell_hash_parallel` from :data:`HASH_PARALLEL_MIN_N` agents."""
+    if pos.shape[0] >= HASH_PARALLEL_MIN_N:
+        return build_cell_hash_parallel(pos, h)
+    return build_cell_hash(pos, h)
+
+
+@njit(cache=True, nogil=True)
+def _counting_sort(keys, T):
+    """``order`` (agents by key, stable) and bucket ``start (T + 1,)`` of :func:`build_cell_hash`."""
+    N = keys.shape[0]
+    count = np.zeros(T + 1, dtype=np.int64)
+    for i in range(N):
+        count[keys[i] + 1] += 1
+    for k in range(T):
+        count[k + 1] += count[k]
+    start = count.copy()
+    fill = count[:T].copy()
+    order = np.empty(N, dtype=np.int64)
+    for i in range(N):
+        k = keys[i]
+        order[fill[k]] = i
+        fill[k] += 1
+    return order, start
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def build_cell_hash_parallel(pos, h):
+    """:func:`build_cell_hash` with the cells and keys computed and the sorted cells gathered over numba's
+    threads (the counting sort between them stays serial): the same arrays."""
+    N = pos.shape[0]
+    T = _table_size(N)
+    mask = np.int64(T - 1)
+    my = _row_stride(T)
+    inv = 1.0 / h
+    cells = np.empty((N, 3), dtype=np.int64)
+    keys = np.empty(N, dtype=np.int64)
+    for i in prange(N):
+        cx = np.int64(math.floor(pos[i, 0] * inv))
+        cy = np.int64(math.floor(pos[i, 1] * inv))
+        cz = np.int64(math.floor(pos[i, 2] * inv))
+        cells[i, 0] = cx
+        cells[i, 1] = cy
+        cells[i, 2] = cz
+        keys[i] = _key(cx, cy, cz, my, mask)
+    order, start = _counting_sort(keys, T)
+    cells_sorted = np.empty((N, 3), dtype=np.int64)
+    for s in prange(N):
+        i = order[s]
+        cells_sorted[s, 0] = cells[i, 0]
+        cells_sorted[s, 1] = cells[i, 1]
+        cells_sorted[s, 2] = cells[i, 2]
+    return order, cells_sorted, start, T
+
+
 CELL_FACTOR = 2.0  # cell side = CELL_FACTOR · Rc: a ball of radius Rc touches 2 cells per axis (8 lookups, not 27)
 
 
@@ -452,6 +513,11 @@ def moved_more_than(pos, ref, dist):
 
 
 # ----------------------------------------------------------------------------------- parallel variants
+@njit(cache=True, nogil=True)
+def _list_buffers(nt, N):
+    return np.empty((nt, N, 3)), np.zeros((nt, 3), dtype=np.int64), np.empty((N, 3))
+
+
 @njit(cache=True, parallel=True, nogil=True)
 def hooke_list_kernel_parallel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_gap, n_threads):
     """:func:`hooke_list_kernel` over numba's threads: the pair list cut into ``n_threads`` contiguous chunks, each summed into its own ``(N, 3)`` buffer, the buffers added in thread order. The same
@@ -460,9 +526,14 @@ def hooke_list_kernel_parallel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_g
     N = pos.shape[0]
     P = pairs.shape[0]
     nt = max(1, min(n_threads, P // 256 + 1))
-    buf = np.zeros((nt, N, 3))
-    cnt = np.zeros((nt, 3), dtype=np.int64)
+    # allocated by serial helpers and zeroed by the threads themselves: in a parallel kernel np.zeros is a
+    # parallel region of its own (a fork and a join each, which cost more than the zeroing at 10,000 agents)
+    buf, cnt, out = _list_buffers(nt, N)
     for c in prange(nt):
+        bc = buf[c]
+        for i in range(N):
+            for a in range(3):
+                bc[i, a] = 0.0
         u = np.empty(3)
         k0 = (P * c) // nt
         k1 = (P * (c + 1)) // nt
@@ -494,11 +565,12 @@ def hooke_list_kernel_parallel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_g
                 for a in range(3):
                     buf[c, i, a] += u[a]
                     buf[c, j, a] -= u[a]
-    out = np.zeros((N, 3))
     for i in prange(N):
-        for c in range(nt):
-            for a in range(3):
-                out[i, a] += buf[c, i, a]
+        for a in range(3):
+            acc = 0.0
+            for c in range(nt):
+                acc += buf[c, i, a]
+            out[i, a] = acc
     n, ncoinc, nunres = 0, 0, 0
     for c in range(nt):
         n += cnt[c, 0]
@@ -535,6 +607,11 @@ def _pairs_of(s, pos, order, cells, start, my, mask, r2, res, n0, write):
     return n - n0
 
 
+@njit(cache=True, nogil=True)
+def _zeros_int(n):
+    return np.zeros(n, dtype=np.int64)
+
+
 @njit(cache=True, parallel=True, nogil=True)
 def pairs_within_kernel_parallel(pos, radius):
     """:func:`pairs_within_kernel` over numba's threads, in two passes (count per agent, then fill at the
@@ -542,11 +619,11 @@ def pairs_within_kernel_parallel(pos, radius):
     N = pos.shape[0]
     if N < 2:
         return np.empty((0, 2), dtype=np.int64)
-    order, cells, start, T = build_cell_hash(pos, radius)
+    order, cells, start, T = _cell_hash_for(pos, radius)
     mask = np.int64(T - 1)
     my = _row_stride(T)
     r2 = radius * radius
-    counts = np.zeros(N + 1, dtype=np.int64)
+    counts = _zeros_int(N + 1)  # not np.zeros: a parallel region of its own in a parallel kernel
     dummy = np.empty((1, 2), dtype=np.int64)
     for s in prange(N):
         counts[s + 1] = _pairs_of(s, pos, order, cells, start, my, mask, r2, dummy, 0, False)
@@ -604,6 +681,12 @@ def _nearest_setup(pos, radius):
 
 
 @njit(cache=True, nogil=True)
+def _nearest_setup_parallel(pos, radius):
+    order, cells, start, T = _cell_hash_for(pos, radius)
+    return order, cells, start, np.int64(T - 1), _row_stride(T), 1.0 / radius
+
+
+@njit(cache=True, nogil=True)
 def nearest_counts_kernel(pos, radius, ra, rb):
     """Per agent the distance to and index of the nearest other agent within ``radius`` (inf / −1 if none;
     of equally near ones the lowest index), and the numbers of unordered pairs within ``ra`` and ``rb``
@@ -638,7 +721,7 @@ def nearest_counts_kernel_parallel(pos, radius, ra, rb):
     idx = np.full(N, -1, dtype=np.int64)
     if N < 2:
         return nn, idx, 0, 0
-    order, cells, start, mask, my, inv = _nearest_setup(pos, radius)
+    order, cells, start, mask, my, inv = _nearest_setup_parallel(pos, radius)
     r2, ra2, rb2 = radius * radius, ra * ra, rb * rb
     na = 0
     nb = 0

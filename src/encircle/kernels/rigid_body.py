@@ -386,6 +386,11 @@ def rigid_body_kernel(
     return P, Vv, E, W, max_step
 
 
+@njit(cache=True, nogil=True)
+def _zeros2(n):
+    return np.zeros((n, 2))
+
+
 @njit(cache=True, parallel=True, nogil=True)
 def rigid_body_kernel_parallel(
     pos,
@@ -419,7 +424,7 @@ def rigid_body_kernel_parallel(
     E = np.empty((N, 3))
     W = np.empty((N, 3))
     nt = max(1, min(n_threads, (N + _BLOCK - 1) // _BLOCK))
-    steps = np.zeros((nt, 2))
+    steps = _zeros2(nt)  # not np.zeros here: in a parallel kernel that is a parallel region of its own
     for c in prange(nt):
         S = np.zeros(49 * _BLOCK)
         _rb_blocks(
@@ -452,7 +457,7 @@ def rigid_body_kernel_parallel(
             steps[c],
             S,
         )
-    max_step = np.zeros(2)
+    max_step = _zeros2(1)[0]
     for c in range(nt):
         max_step[0] = max(max_step[0], steps[c, 0])
         max_step[1] = max(max_step[1], steps[c, 1])

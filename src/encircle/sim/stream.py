@@ -140,14 +140,23 @@ class StreamLog:
         self.writer_cpu_s = 0.0  # CPU time of the writer thread (rows, encoding, reducers)
         self._error: BaseException | None = None
         self._free: queue.Queue = queue.Queue()
-        for _ in range(min(BUFFERS, -(-K // self.B) if K else 1)):
-            self._free.put(alloc_log(self.B, N, M))
+        self._n_buffers = min(BUFFERS, -(-K // self.B) if K else 1)  # allocated by the writer thread as it starts
         self._buf: SimLog | None = None
         self._jobs: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = threading.Thread(target=self._work, name="encircle-tables", daemon=True)
         self._thread.start()
 
     def _work(self) -> None:
+        c0 = time.thread_time()
+        try:  # the pieces (tens of MB each, their pages touched by the fill) off the simulator's thread
+            for _ in range(self._n_buffers):
+                self._free.put(alloc_log(self.B, self.m.n, len(self.m.targets)))
+        except BaseException as exc:  # e.g. MemoryError: raised again in the simulator's thread
+            self._error = exc
+            self._free.put(None)
+            return
+        finally:
+            self.writer_cpu_s += time.thread_time() - c0
         while True:
             job = self._jobs.get()
             if job is None:
@@ -186,6 +195,8 @@ class StreamLog:
         if self._buf is None:
             self._raise()
             self._buf = self._free.get()
+            if self._buf is None:  # the writer thread could not allocate the pieces
+                self._raise()
         self._buf.write(b, **row)
         self.n = max(self.n, r + 1)
         if b + 1 == self.B:

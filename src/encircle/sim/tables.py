@@ -164,7 +164,9 @@ class TableWriter:
                 compression_level=ZSTD_LEVEL,
                 use_dictionary=[c.name for c in self.cols if c.kind == "id"],  # times, flags: plain + zstd, as small
                 use_byte_stream_split=[c.name for c in self.cols if c.kind == "num"] or False,
-                write_statistics=True,
+                # min/max of the time column only (what a reader skips row groups by); those of every
+                # column cost a quarter of the timeseries' encoding (10,000 agents: 3.1 → 2.3 ms per record)
+                write_statistics=[c.name for c in self.cols if c.kind == "time"] or False,
             )
 
     def write(self, piece: dict[str, Any]) -> None:
