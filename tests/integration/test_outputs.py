@@ -387,4 +387,6 @@ def test_parquet_tables_keep_row_group_statistics_of_time_only(tmp_path):
     rg = meta.row_group(0)
     t = rg.column(names.index("t_s")).statistics
     assert t is not None and t.has_min_max and t.min == 0.0 and t.max > 0.9
-    assert all(not (rg.column(i).is_stats_set and rg.column(i).statistics.has_min_max) for i in range(len(names)) if names[i] != "t_s")
+    assert all(
+        not (rg.column(i).is_stats_set and rg.column(i).statistics.has_min_max) for i in range(len(names)) if names[i] != "t_s"
+    )

@@ -127,7 +127,7 @@ class StreamLog:
             weakref.finalize(self, shutil.rmtree, str(folder), True)
         self.store_dir = str(folder)
         self.m, self.K, self.fmt = m, K, cfg.format
-        N, M = m.n, len(m.targets)
+        N = m.n
         self.B = max(1, min(K, PIECE_ROWS // max(1, N)))
         self.labels = Labels(m)
         self.writers = {name: TableWriter(folder, name, self.fmt) for name in LOG_TABLES}
