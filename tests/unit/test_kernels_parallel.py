@@ -78,7 +78,13 @@ def test_finalize_and_nominal_parallel_are_bitwise(two_threads, swarm):
 
 def test_pair_search_and_distance_check_parallel_are_bitwise(two_threads, swarm):
     pos = swarm.state.pos
-    np.testing.assert_array_equal(hooke.pairs_within_kernel(pos, 2.7), hooke.pairs_within_kernel_parallel(pos, 2.7))
+    ref = hooke.pairs_within_kernel(pos, 2.7)
+    for expect in (0, 10, 2 * len(ref)):  # 10 (with 4 per agent at 1,500 agents: room for 6,000): the same
+        np.testing.assert_array_equal(ref, hooke.pairs_within_kernel_parallel(pos, 2.7, expect, 3))
+    dense = hooke.pairs_within_kernel(pos, 9.0)  # ≈ 70 pairs per agent: the per-thread buffers overflow
+    assert len(dense) > 4 * len(pos) + 2 * 64
+    np.testing.assert_array_equal(dense, hooke.pairs_within_kernel_parallel(pos, 9.0))  # the two-pass fallback
+    np.testing.assert_array_equal(dense, hooke.pairs_within_kernel_parallel(pos, 9.0, len(dense)))
     a = hooke.nearest_counts_kernel(pos, 4.0, 1.3, 0.4)
     b = hooke.nearest_counts_kernel_parallel(pos, 4.0, 1.3, 0.4)
     for x, y in zip(a, b):
@@ -234,3 +240,35 @@ def test_the_parallel_cell_hash_is_the_serial_one(two_threads):
     for h in (0.7, 4.0, 37.0):
         for a, b in zip(hooke.build_cell_hash(pos, h), hooke.build_cell_hash_parallel(pos, h)):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("threads", [1, THREADS])
+def test_the_distance_checks_neighbour_lists_give_the_hash_searchs_numbers(threads):
+    """``NearestCheck`` (Verlet neighbour lists kept between periods) against ``nearest_and_close_pairs``
+    (the hash every period) on a swarm that moves, some agents fast (rebuilds) and some coincident (ties:
+    the lowest index) or far from everyone (the second search): every period the same distances, indices
+    and counts."""
+    from encircle.sim.distances import NearestCheck, nearest_and_close_pairs
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        rng = np.random.default_rng(8)
+        n = 5000
+        pos = rng.uniform(0, 60, (n, 3))
+        pos[:, 2] *= 0.1
+        pos[10] = pos[11] = pos[12]  # ties
+        pos[-3:] += 500.0  # far from the swarm, two of them close together
+        pos[-1] = pos[-2] + [0.3, 0.0, 0.0]
+        vel = rng.normal(0, 0.5, (n, 3))
+        vel[::50] *= 3.0
+        check = NearestCheck(1.0, 0.4)
+        for _ in range(25):
+            a, b = check(pos), nearest_and_close_pairs(pos, 1.0, 0.4)
+            np.testing.assert_array_equal(a[0], b[0])
+            np.testing.assert_array_equal(a[1], b[1])
+            assert a[2:] == b[2:]
+            pos = pos + 0.05 * vel
+        assert 1 < check._lists.rebuilds < 25 and a[2] > 0
+    finally:
+        numba.set_num_threads(old)

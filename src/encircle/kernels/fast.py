@@ -55,6 +55,12 @@ from encircle.kernels.hooke import (
     pairs_within_kernel_parallel,
     sort_pairs_kernel,
 )
+from encircle.kernels.nearest import (
+    nearest_counts_lists_kernel,
+    nearest_counts_lists_kernel_parallel,
+    neighbour_lists_kernel,
+    neighbour_lists_kernel_parallel,
+)
 from encircle.kernels.rigid_body import rigid_body_kernel, rigid_body_kernel_parallel
 
 #: swarms of at least this many agents use the ``parallel=True`` kernels (``prange`` over agent blocks,
@@ -118,7 +124,10 @@ def fast_pairs_within(pos, radius: float, sort: bool = True) -> np.ndarray:
     """:func:`encircle.control.avoidance.pairs_within` (rows sorted lexicographically; ``sort=False``: in
     the hash's order, for callers to whom the order does not matter — the sort costs as much as the search)."""
     pos = _f64(pos)
-    p = (pairs_within_kernel_parallel if use_parallel(len(pos)) else pairs_within_kernel)(pos, float(radius))
+    if use_parallel(len(pos)):
+        p = pairs_within_kernel_parallel(pos, float(radius), 0, numba.get_num_threads())
+    else:
+        p = pairs_within_kernel(pos, float(radius))
     if sort and len(p):
         p = sort_pairs_kernel(p, len(pos))  # = p[np.lexsort((p[:, 1], p[:, 0]))], in O(P + N)
     return p.astype(np.intp, copy=False)
@@ -195,11 +204,45 @@ class VerletPairs:
     def pairs(self, pos: np.ndarray) -> np.ndarray:
         pos = _f64(pos)
         if self._ref is None or self._ref.shape != pos.shape or moved_more_than(pos, self._ref, 0.5 * self.skin):
-            k = pairs_within_kernel_parallel if use_parallel(len(pos)) else pairs_within_kernel
-            self._pairs = k(pos, candidate_radius(self.radius) + self.skin)
+            r = candidate_radius(self.radius) + self.skin
+            if use_parallel(len(pos)):  # room for a quarter more pairs than last time
+                self._pairs = pairs_within_kernel_parallel(pos, r, (5 * len(self._pairs)) // 4, numba.get_num_threads())
+            else:
+                self._pairs = pairs_within_kernel(pos, r)
             self._ref = pos.copy()
             self.rebuilds += 1
         return self._pairs
+
+
+NEAREST_SKIN_M = 1.0  # m, skin of the distance check's neighbour lists (true states at ≤ 3 m/s: a rebuild every ≥ 3 periods)
+
+
+class NearestLists:
+    """:func:`fast_nearest_counts` over Verlet neighbour lists (:mod:`encircle.kernels.nearest`): per agent
+    the others within ``radius + skin`` (and a margin for rounding) at the last rebuild, rebuilt when some
+    agent has moved more than ``skin / 2`` since (or N changed); then every agent now within ``radius`` of
+    another is in that one's list, so the nearest neighbours and pair counts are those of the hash search,
+    number for number, at a fraction of its cost per period."""
+
+    def __init__(self, radius: float, skin: float = NEAREST_SKIN_M):
+        if radius <= 0 or skin < 0:
+            raise ValueError("NearestLists: radius must be > 0 and skin >= 0")
+        self.radius, self.skin = float(radius), float(skin)
+        self._ref: np.ndarray | None = None
+        self._first = self._nbr = np.zeros(1, dtype=np.int64)
+        self.rebuilds = 0
+
+    def __call__(self, pos, ra: float, rb: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+        pos = _f64(pos)
+        par = use_parallel(len(pos))
+        if self._ref is None or self._ref.shape != pos.shape or moved_more_than(pos, self._ref, 0.5 * self.skin):
+            r = (self.radius + self.skin) * (1.0 + 1e-9) + 1e-9  # the margin: rounding of the distances
+            self._first, self._nbr = (neighbour_lists_kernel_parallel if par else neighbour_lists_kernel)(pos, r)
+            self._ref = pos.copy()
+            self.rebuilds += 1
+        k = nearest_counts_lists_kernel_parallel if par else nearest_counts_lists_kernel
+        nn, idx, na, nb = k(pos, self._first, self._nbr, self.radius, float(ra), float(rb))
+        return nn, idx, int(na), int(nb)
 
 
 def fast_hooke_list(pos, vel, prm: HookeParams, pairs: np.ndarray, return_counts: bool = False):
@@ -442,6 +485,7 @@ def _warm_once() -> None:
     fast_nearest_within(pos, 2.2)
     fast_nearest_counts(pos, 2.2, 1.3, 0.4)
     fast_nearest_of(pos, 2.2, np.array([0, 3]))
+    NearestLists(2.2)(pos, 1.3, 0.4)
     FastHookeFilter(HookeParams(), 1.0).swarm(np.zeros((6, 3)), pos, vel)  # Verlet list kernels
     cfg = LawConfig(
         gamma1=1.0,

@@ -612,10 +612,44 @@ def _zeros_int(n):
     return np.zeros(n, dtype=np.int64)
 
 
+@njit(cache=True, inline="always")
+def _pairs_into(s, pos, order, cells, start, my, mask, r2, res, n0, cap):
+    """:func:`_pairs_of` into ``res[n0:cap]``: the pairs that fit are written, all are counted."""
+    i = order[s]
+    cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
+    n = n0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                qx, qy, qz = cx + dx, cy + dy, cz + dz
+                k = _key(qx, qy, qz, my, mask)
+                b0 = max(start[k], s + 1)
+                for t in range(b0, start[k + 1]):
+                    if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
+                        continue
+                    j = order[t]
+                    ddx = pos[j, 0] - pos[i, 0]
+                    ddy = pos[j, 1] - pos[i, 1]
+                    ddz = pos[j, 2] - pos[i, 2]
+                    if ddx * ddx + ddy * ddy + ddz * ddz <= r2:
+                        if n < cap:
+                            res[n, 0] = min(i, j)
+                            res[n, 1] = max(i, j)
+                        n += 1
+    return n - n0
+
+
+@njit(cache=True, nogil=True)
+def _chunk_buffers(nt, cap):
+    return np.empty((nt, cap, 2), dtype=np.int64), np.zeros(nt + 1, dtype=np.int64)
+
+
 @njit(cache=True, parallel=True, nogil=True)
-def pairs_within_kernel_parallel(pos, radius):
-    """:func:`pairs_within_kernel` over numba's threads, in two passes (count per agent, then fill at the
-    prefix sums): the same rows in the same order."""
+def pairs_within_kernel_parallel(pos, radius, expect=0, n_threads=2):
+    """:func:`pairs_within_kernel` over numba's threads: the sorted agents cut into one contiguous range per
+    thread, each thread's pairs found once into its own buffer (room for ``expect`` pairs in all, e.g. the
+    last search's count, or 4 per agent; ``n_threads`` ranges), the buffers concatenated in range order — the same rows in the
+    same order. A buffer too small: the search again in two passes (count per agent, fill at the prefix sums)."""
     N = pos.shape[0]
     if N < 2:
         return np.empty((0, 2), dtype=np.int64)
@@ -623,6 +657,33 @@ def pairs_within_kernel_parallel(pos, radius):
     mask = np.int64(T - 1)
     my = _row_stride(T)
     r2 = radius * radius
+    nt = max(1, min(n_threads, N // 1024 + 1))  # ranges (any number gives the same rows)
+    cap = max(expect, 4 * N) // nt + 64
+    buf, off = _chunk_buffers(nt, cap)
+    for c in prange(nt):
+        n = 0
+        for s in range((N * c) // nt, (N * (c + 1)) // nt):
+            n += _pairs_into(s, pos, order, cells, start, my, mask, r2, buf[c], n, cap)
+        off[c + 1] = n
+    fits = True
+    for c in range(nt):
+        fits = fits and off[c + 1] <= cap
+        off[c + 1] += off[c]
+    if not fits:
+        return _pairs_two_pass(pos, order, cells, start, my, mask, r2)
+    res = np.empty((off[nt], 2), dtype=np.int64)
+    for c in prange(nt):
+        o = off[c]
+        for q in range(off[c + 1] - o):
+            res[o + q, 0] = buf[c, q, 0]
+            res[o + q, 1] = buf[c, q, 1]
+    return res
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def _pairs_two_pass(pos, order, cells, start, my, mask, r2):
+    """The pairs of :func:`pairs_within_kernel_parallel` in two passes (count per agent, fill at the prefix sums)."""
+    N = pos.shape[0]
     counts = _zeros_int(N + 1)  # not np.zeros: a parallel region of its own in a parallel kernel
     dummy = np.empty((1, 2), dtype=np.int64)
     for s in prange(N):

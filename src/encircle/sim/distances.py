@@ -45,6 +45,49 @@ class PairCandidates:
         return cKDTree(pos).query_pairs(self.radius, output_type="ndarray")
 
 
+class NearestCheck:
+    """:func:`nearest_and_close_pairs` of one swarm period after period (the simulator's distance check): for
+    large swarms the first pass searches Verlet neighbour lists kept between calls
+    (:class:`encircle.kernels.fast.NearestLists`, rebuilt by the hash only when an agent has moved half
+    the skin) instead of the hash every period. The same numbers as the function, call for call."""
+
+    def __init__(self, Rs: float, contact: float):
+        self.Rs, self.contact = float(Rs), float(contact)
+        self._lists: Any = None
+
+    def __call__(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+        if len(pos) > LARGE_SWARM:
+            try:
+                from encircle.kernels.fast import NearestLists
+            except ImportError:  # pragma: no cover - numba not installed
+                pass
+            else:
+                r1 = max(NEAR_RADIUS_M, self.Rs, self.contact)
+                if self._lists is None or self._lists.radius != r1:
+                    self._lists = NearestLists(r1)
+                return _close_pairs(pos, self.Rs, self.contact, r1, *self._lists(pos, self.Rs, self.contact))
+        return nearest_and_close_pairs(pos, self.Rs, self.contact)
+
+
+def _close_pairs(pos, Rs, contact, r1, nn, nb, c_rs, c_contact) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The hash path of :func:`nearest_and_close_pairs` after its first pass ``(nn, nb, c_rs, c_contact)``
+    within ``r1``: the wider search for the agents left alone, and the counts."""
+    from encircle.kernels.fast import fast_nearest_of
+
+    far = np.flatnonzero(nb < 0)
+    if len(far):
+        d, j = fast_nearest_of(pos, max(NEAREST_RADIUS_M, r1), far)
+        nn[far], nb[far] = d, j
+        far = far[j < 0]
+        if len(far):
+            dd, ii = cKDTree(pos).query(pos[far], k=2)
+            nn[far], nb[far] = dd[:, 1], ii[:, 1]
+    low = nn.min()
+    n1 = c_rs if low < Rs else 0
+    n2 = c_contact if low < Rs and low < contact else 0
+    return nn, nb, n1, n2
+
+
 def nearest_and_close_pairs(pos: np.ndarray, Rs: float, contact: float) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Per agent: distance to and index of the nearest other agent; and the numbers of pairs closer than
     ``Rs`` and ``contact``. k-d tree (scipy) for small swarms. For large ones the numba spatial hash
@@ -56,26 +99,14 @@ def nearest_and_close_pairs(pos: np.ndarray, Rs: float, contact: float) -> tuple
     N = len(pos)
     if N > LARGE_SWARM:
         try:
-            from encircle.kernels.fast import fast_nearest_counts, fast_nearest_of
+            from encircle.kernels.fast import fast_nearest_counts
 
             have_kernels = True
         except ImportError:  # pragma: no cover - numba not installed
             have_kernels = False
         if have_kernels:
             r1 = max(NEAR_RADIUS_M, Rs, contact)
-            nn, nb, c_rs, c_contact = fast_nearest_counts(pos, r1, Rs, contact)
-            far = np.flatnonzero(nb < 0)
-            if len(far):
-                d, j = fast_nearest_of(pos, max(NEAREST_RADIUS_M, r1), far)
-                nn[far], nb[far] = d, j
-                far = far[j < 0]
-                if len(far):
-                    dd, ii = cKDTree(pos).query(pos[far], k=2)
-                    nn[far], nb[far] = dd[:, 1], ii[:, 1]
-            low = nn.min()
-            n1 = c_rs if low < Rs else 0
-            n2 = c_contact if low < Rs and low < contact else 0
-            return nn, nb, n1, n2
+            return _close_pairs(pos, Rs, contact, r1, *fast_nearest_counts(pos, r1, Rs, contact))
     tree = cKDTree(pos)
     dd, ii = tree.query(pos, k=2)
     nn, nb = dd[:, 1], ii[:, 1]

@@ -11,7 +11,7 @@ from encircle.config.scenario import Scenario
 from encircle.control.law import Command, FormationRef
 from encircle.dynamics.base import StepInfo, SwarmState
 from encircle.sim.compiled import compiled
-from encircle.sim.distances import nearest_and_close_pairs
+from encircle.sim.distances import NearestCheck
 from encircle.sim.log import SimResult
 from encircle.sim.mission import Mission
 from encircle.sim.stream import open_log
@@ -34,12 +34,13 @@ class Recorder:
         self.min_d, self.min_pair = np.inf, (-1, -1)
         self.n_rs = self.n_contact = 0
         self._tgt = np.where(mission.target_of >= 0, mission.target_of, 0)
+        self._check = NearestCheck(self.Rs, self.contact)
 
     def _distances(self, pos: np.ndarray) -> np.ndarray:
         """Nearest-neighbour distance per agent ``(N,)``; updates the closest pair and the counts."""
         if len(pos) < 2:
             return np.full(len(pos), np.inf)
-        nn, nb, n1, n2 = nearest_and_close_pairs(pos, self.Rs, self.contact)
+        nn, nb, n1, n2 = self._check(pos)
         j = int(np.argmin(nn))
         if nn[j] < self.min_d:
             self.min_d, self.min_pair = float(nn[j]), (j, int(nb[j]))
