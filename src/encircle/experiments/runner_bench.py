@@ -76,15 +76,18 @@ def time_simulate(n: int, duration_s: float, threads: int, law: str = "default")
     old = numba.get_num_threads()
     numba.set_num_threads(threads)
     try:
-        c0 = time.perf_counter()
+        c0, p0, t0 = time.perf_counter(), time.process_time(), time.thread_time()
         res = simulate(scn, mission=m)
         wall = time.perf_counter() - c0
+        cpu, main_cpu = time.process_time() - p0, time.thread_time() - t0
     finally:
         numba.set_num_threads(old)
     tm = res.extra.get("timing_s", {})
     return {
         "setup_s": setup,
         "simulate_s": wall,
+        "simulate_cpu_s": cpu,  # CPU time of the whole process (all threads) during simulate()
+        "simulate_main_cpu_s": main_cpu,  # of the simulator's thread alone
         "periods": len(res.control_time_s),
         "control_s": tm.get("control", float("nan")),
         "vehicle_s": tm.get("vehicle", float("nan")),
@@ -243,7 +246,9 @@ def format_runner_row(r: dict) -> str:
     s = (
         f"N={r['N']:>7} groups={r['groups']:>5}: simulate {r['simulate_per_sim_s']:.4g} s/sim-s "
         f"(kernels {r['in_run_kernels_per_sim_s']:.3g}, distance {r['distance_per_sim_s']:.3g}, rest {r['rest_per_sim_s']:.3g}; "
-        f"writer thread CPU {r.get('writer_cpu_s', 0.0) / r['duration_s']:.3g}) | "
+        f"writer thread CPU {r.get('writer_cpu_s', 0.0) / r['duration_s']:.3g}; CPU "
+        f"{r.get('simulate_cpu_s', float('nan')) / r['duration_s']:.3g} s/sim-s all threads, "
+        f"{r.get('simulate_main_cpu_s', float('nan')) / r['duration_s']:.3g} the simulator's) | "
         f"kernels alone {r['kernel_per_sim_s']:.4g} s/sim-s → ×{r['simulate_over_kernel']:.2f} "
         f"(× its own kernel time {r['simulate_over_in_run_kernels']:.2f}) | "
         f"period {r['kernel_1t_ms']:.3g} ms 1 thread, {r[f'kernel_{t}t_ms']:.3g} ms {t} threads (×{r['threads_speedup']:.2f})"
