@@ -36,7 +36,8 @@ def test_runner_bench_rows_and_files(tmp_path):
         assert parts == pytest.approx(r["simulate_per_sim_s"], rel=1e-9) and r["rest_per_sim_s"] > 0
         assert r["simulate_over_kernel"] == pytest.approx(r["simulate_s"] / (r["kernel_per_sim_s"] * r["duration_s"]))
         assert r["simulate_over_in_run_kernels"] == pytest.approx(r["simulate_s"] / (r["control_s"] + r["vehicle_s"]))
-        assert 0 < r["simulate_main_cpu_s"] <= r["simulate_cpu_s"]  # the simulator's thread is part of the process
+        # the simulator's thread is part of the process (the two clocks are read a few µs apart: a margin)
+        assert 0 < r["simulate_main_cpu_s"] <= r["simulate_cpu_s"] + 1e-3
     assert a["cli_outputs"] and a["cli_s"] > a["cli_simulate_s"] > 0 and a["cli_peak_rss_mb"] > 50
     assert (
         {"timeseries.csv", "timeseries.parquet"} & set(a["cli_files"]) and "metrics.json" in a["cli_files"] and "cli_s" not in b
