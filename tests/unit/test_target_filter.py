@@ -244,3 +244,68 @@ def test_filter_rejects_backward_prediction():
     kf = KalmanTargetFilter(TargetFilterConfig(), 1.0, np.zeros(2), np.eye(2))
     with pytest.raises(ValueError, match="backwards"):
         kf.predict(0.5)
+
+
+def _one_car(tr, rng, label=None, n=1200, outlier_at=100, outlier=np.array([0.0, 0.9])):
+    """One target at 0.6 m/s, measurements of σ 0.2 m at 20 Hz (labelled ``label``; ``None``: unlabelled,
+    its track then has the automatic id 0); measurement ``outlier_at`` is displaced by ``outlier`` (outside
+    the 99.73 % gate, within a car's width). Returns the position errors of track ``label or 0`` after 10 s."""
+    R = 0.2**2 * np.eye(2)
+    errs = []
+    for k in range(n):
+        t = k * DT
+        p = np.array([0.6 * t, 0.0])
+        z = p + 0.2 * rng.standard_normal(2) + (outlier if k == outlier_at else 0.0)
+        tr.update(Measurement(t, z, R, source_id="r2", target_id=label))
+        if k >= 200:
+            e = tr.estimate(0 if label is None else label)
+            errs.append(float(np.hypot(*(e.position - p))) if e is not None else np.inf)
+    return np.array(errs)
+
+
+def test_unlabelled_outlier_near_a_track_does_not_start_a_second_track():
+    # The Table 3 regression (reconnaissance agent r2, issue 14): one measurement just outside the gate of
+    # the car's track used to start a second track on the same car; the nearest-neighbour rule then split
+    # the car's measurements between the two tracks by side and biased both. Now the unlabelled track is
+    # as good as a labelled one fed the same measurements.
+    cfg = TargetFilterConfig(accel_psd=0.05, auto_id_start=0)
+    labelled = _one_car(TargetTracker(cfg), np.random.default_rng(8), label=0)
+    tr = TargetTracker(cfg)
+    errs = _one_car(tr, np.random.default_rng(8))
+    assert set(tr.tracks) == {0}
+    assert tr.rejected_by_target[0] >= 1  # the outlier counted as the track's rejection
+    np.testing.assert_allclose(errs, labelled, atol=1e-9)
+    # with the rule off the old behaviour comes back: two tracks share the car, the error grows
+    tr_off = TargetTracker(cfg.model_copy(update={"min_separation_m": 0.0}))
+    errs_off = _one_car(tr_off, np.random.default_rng(8))
+    assert len(tr_off.tracks) >= 2
+    assert errs_off.mean() > 1.5 * labelled.mean()
+
+
+def test_duplicate_unlabelled_tracks_merge():
+    # a split first detection (two boxes 1.6 m apart on one car) starts two tracks; the car's later
+    # measurements pull both to it, and once within min_separation_m they are merged into one
+    R = 0.1**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(accel_psd=0.05, auto_id_start=0))
+    tr.add(Measurement(0.0, np.array([0.0, 0.0]), R))
+    tr.add(Measurement(0.0, np.array([1.6, 0.0]), R))
+    tr.step(0.0)
+    assert len(tr.tracks) == 2
+    rng = np.random.default_rng(1)
+    for k in range(1, 60):
+        tr.update(Measurement(k * DT, np.array([0.8, 0.0]) + 0.1 * rng.standard_normal(2), R))
+        tr.step(k * DT)
+    assert len(tr.tracks) == 1 and len(tr.counters()["merged"]) == 1
+    np.testing.assert_allclose(next(iter(tr.tracks.values())).kf.x[:2], [0.8, 0.0], atol=0.15)
+
+
+def test_labelled_tracks_never_merge_and_far_targets_still_spawn():
+    R = 0.1**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(accel_psd=0.05))
+    for k in range(20):
+        tr.update(Measurement(k * DT, np.array([0.0, 0.0]), R, target_id="a"))
+        tr.update(Measurement(k * DT, np.array([1.0, 0.0]), R, target_id="b"))
+        tr.step(k * DT)
+    assert set(tr.tracks) == {"a", "b"}
+    tr.update(Measurement(1.0, np.array([4.0, 0.0]), R))  # a car 3 m from the nearest track: a new target
+    assert len(tr.tracks) == 3

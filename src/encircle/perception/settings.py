@@ -153,6 +153,14 @@ class TargetFilterConfig(_Model):
         0.0, ge=0.0, le=1e3, description="hold measurements this long to sort them by time (0..1000 s)"
     )
     spawn_unassociated: bool = Field(True, description="unlabelled measurements that gate nowhere start tracks")
+    min_separation_m: float = Field(
+        1.5,
+        ge=0.0,
+        le=1e3,
+        description="two targets' centres are never closer than this, m (0..1000; below a vehicle's width; 0 = off): an "
+        "unlabelled measurement that gates nowhere but lies this close to a live track's prediction is that track's "
+        "rejected measurement, not a new track; two tracks this close are one target and are merged",
+    )
     auto_id_start: int = Field(
         1_000_000, ge=0, le=2**62, description="first automatic id for tracks of unlabelled measurements (0..2**62)"
     )

@@ -35,6 +35,17 @@ Policies (documented choices; the paper is silent on all of them):
   (``target_id=None``) go to the live track with the smallest gated Mahalanobis distance (greedy nearest
   neighbour), or start a new track with an automatic id (``auto_id_start``, counting up) if none gates and
   ``spawn_unassociated`` is set.
+* **Minimum separation** (``min_separation_m``, default 1.5 m, below a car's width; 0 = off): two targets'
+  centres are never that close. An unlabelled measurement that gates on no track but lies within
+  ``min_separation_m`` of a live track's prediction is a *rejected measurement of that track* (counted;
+  ``max_consecutive_rejections`` of them in a row re-initialize it), not a new target; and two live
+  tracks whose positions come within ``min_separation_m`` of each other, one of them started by an
+  unlabelled measurement, are one target: the unlabelled one, else the one with fewer accepted updates
+  (then the younger), is dropped (counted as ``merged``; two labelled tracks are never merged). Without this rule, one
+  measurement just outside the 99.73 % gate — about one in 370, every ~20 s at 20 Hz — started a second
+  track on the same car, and from then on the nearest-neighbour rule split that car's measurements
+  between the two tracks by side, biasing both (a reconnaissance agent's estimate of the car it follows
+  went from 0.08 to 0.15–0.23 m in the Table 3 run, docs/design.md §7).
 """
 
 from __future__ import annotations
@@ -219,6 +230,7 @@ class _Track:
     rejected_by_source: dict = field(default_factory=lambda: defaultdict(int))
     stale: int = 0
     reinit: int = 0
+    auto: bool = False  # started by an unlabelled measurement (an automatic id)
 
 
 class TargetTracker:
@@ -245,6 +257,7 @@ class TargetTracker:
         self.accepted_by_source: dict[Hashable, int] = defaultdict(int)
         self.lost: list[tuple[Hashable, float]] = []  # (target_id, time dropped)
         self.reinit_by_target: dict[Hashable, int] = defaultdict(int)
+        self.merged: list[tuple[Hashable, Hashable, float]] = []  # (kept, dropped, time) duplicate tracks merged
 
     # ------------------------------------------------------------------ ingestion
     def add(self, m: Measurement) -> None:
@@ -259,9 +272,13 @@ class TargetTracker:
     def step(self, t_now: float, drop_lost: bool = True) -> None:
         """Process buffered measurements older than ``t_now − reorder_buffer_s``; then drop lost tracks."""
         release = float(t_now) - self.config.reorder_buffer_s
+        processed = False
         while self._buffer and self._buffer[0][0] <= release:
             _, _, m = heapq.heappop(self._buffer)
             self._process(m)
+            processed = True
+        if processed and self.config.min_separation_m > 0.0 and len(self.tracks) >= 2:
+            self._merge_duplicates()
         if drop_lost:
             for tid in [k for k, tr in self.tracks.items() if t_now - tr.last_update_t > self.config.loss_timeout_s]:
                 del self.tracks[tid]
@@ -277,11 +294,56 @@ class TargetTracker:
                 best, best_d2 = tid, d2
         return best
 
+    def _too_close(self, m: Measurement) -> Hashable | None:
+        """The live track whose prediction at ``m.t`` is nearest to ``m`` within ``min_separation_m``."""
+        best, best_d = None, self.config.min_separation_m
+        for tid, tr in self.tracks.items():
+            if m.t < tr.kf.t:
+                continue
+            x, _ = tr.kf.predicted(m.t)
+            d = float(np.hypot(*(np.asarray(m.position, float)[:2] - x[:2])))
+            if d <= best_d:
+                best, best_d = tid, d
+        return best
+
+    def _merge_duplicates(self) -> None:
+        """Two live tracks within ``min_separation_m`` of each other are one target: keep the one with
+        more accepted updates (tie: the older), drop the other (module docstring)."""
+        sep = self.config.min_separation_m
+        while True:
+            items = list(self.tracks.items())
+            pair = None
+            for a in range(len(items)):
+                for b in range(a + 1, len(items)):
+                    ta, tb = items[a][1], items[b][1]
+                    if not (ta.auto or tb.auto):
+                        continue  # two labelled tracks: the labels say they are two targets
+                    if float(np.hypot(*(ta.kf.x[:2] - tb.kf.x[:2]))) > sep + 1.0:
+                        continue  # far apart (1 m of slack for the time between the two filters)
+                    tt = max(ta.kf.t, tb.kf.t)
+                    if float(np.hypot(*(ta.kf.predicted(tt)[0][:2] - tb.kf.predicted(tt)[0][:2]))) <= sep:
+                        pair = (items[a], items[b])
+                        break
+                if pair is not None:
+                    break
+            if pair is None:
+                return
+            (ia, ta), (ib, tb) = pair
+            keep_a = (not ta.auto, ta.n_updates, -ta.created_t) >= (not tb.auto, tb.n_updates, -tb.created_t)
+            ik, idr = (ia, ib) if keep_a else (ib, ia)
+            del self.tracks[idr]
+            self.merged.append((ik, idr, float(max(ta.kf.t, tb.kf.t))))
+
     def _process(self, m: Measurement) -> None:
         cfg = self.config
         tid = m.target_id
         if tid is None:
             tid = self._associate(m)
+            if tid is None and cfg.min_separation_m > 0.0:
+                near = self._too_close(m)
+                if near is not None:  # the same target, just outside its gate: a rejection, not a new track
+                    self._reject(self.tracks[near], m)
+                    return
             if tid is None:
                 if not cfg.spawn_unassociated:
                     return
@@ -289,7 +351,7 @@ class TargetTracker:
         tr = self.tracks.get(tid)
         if tr is None:
             kf = KalmanTargetFilter(cfg, m.t, m.position, m.cov)
-            tr = _Track(tid, kf, created_t=float(m.t), last_update_t=float(m.t))
+            tr = _Track(tid, kf, created_t=float(m.t), last_update_t=float(m.t), auto=m.target_id is None)
             self.tracks[tid] = tr
             self._hit(tr, m)
             return
@@ -302,6 +364,12 @@ class TargetTracker:
         if accepted:
             self._hit(tr, m)
             return
+        self._reject(tr, m)
+
+    def _reject(self, tr: _Track, m: Measurement) -> None:
+        """Count ``m`` as an outlier of ``tr``; re-initialize ``tr`` at it after too many in a row."""
+        cfg, tid = self.config, tr.target_id
+        tr.kf.predict(max(tr.kf.t, float(m.t)))
         tr.rejected += 1
         tr.consecutive_rejections += 1
         tr.rejected_by_source[m.source_id] += 1
@@ -356,4 +424,5 @@ class TargetTracker:
             "accepted_by_source": dict(self.accepted_by_source),
             "reinit_by_target": dict(self.reinit_by_target),
             "lost": list(self.lost),
+            "merged": list(self.merged),
         }
