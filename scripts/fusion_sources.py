@@ -71,7 +71,9 @@ def main() -> None:
     print(f"paper-localize-track, seed {scn.seed}, {a.duration} s; statistics over t >= {a.after} s")
     for i in recon:
         c = run.agents[i].recon.tracker.counters()
-        print(f"{ids[i]}'s tracker: rejected {c['rejected_by_target']}, re-initialized {c['reinit_by_target']}, lost {c['lost']}")
+        print(
+            f"{ids[i]}'s tracker: rejected {c['rejected_by_target']}, re-initialized {c['reinit_by_target']}, merged {c['merged']}, lost {c['lost']}"
+        )
     for j, tgt in enumerate(scn.targets):
         h = next(int(i) for i in np.nonzero(m.hunter & (m.target_of == j))[0])
         rows = rec.get(id(run.agents[h].fuser), [])

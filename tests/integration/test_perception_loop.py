@@ -113,13 +113,10 @@ def test_paper_localize_track_meets_table_3_localization_targets(paper_localize_
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14: with the heading estimated (no truth), G1's arc 4 m behind its wandering car is not "
-    "encircled at 0.5 m over 60 s (README 'Reconnaissance distributed'); it passed only while the law "
-    "took the true heading",
-)
 def test_paper_localize_track_meets_table_3_tracking_targets(paper_localize_track):
+    # the scenario's seed (3): met since the target filter's process noise matches the cars' wander
+    # (accel_psd 0.003, docs/design.md §7); not on every seed — seed 5's G1 encircles only at 56.7 s with a
+    # mean of 0.336 m (README "Reconnaissance distributed")
     for x in paper_localize_track["groups"]:
         assert x["mean_tracking_error_m"] is not None and x["mean_tracking_error_m"] <= 0.2960, x
 

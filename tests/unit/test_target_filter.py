@@ -309,3 +309,72 @@ def test_labelled_tracks_never_merge_and_far_targets_still_spawn():
     assert set(tr.tracks) == {"a", "b"}
     tr.update(Measurement(1.0, np.array([4.0, 0.0]), R))  # a car 3 m from the nearest track: a new target
     assert len(tr.tracks) == 3
+
+
+def test_ctrv_transition_jacobian_matches_finite_differences():
+    from encircle.perception.target_filter import ctrv_transition
+
+    for x in (np.array([1.0, -2.0, 0.7, 1.5, 0.2]), np.array([0.0, 0.0, -2.0, 0.6, 1e-6])):
+        dt = 0.3
+        _, F = ctrv_transition(x, dt)
+        num = np.zeros((5, 5))
+        for k in range(5):
+            h = np.zeros(5)
+            h[k] = 1e-6
+            a, b = ctrv_transition(x + h, dt)[0], ctrv_transition(x - h, dt)[0]
+            d = a - b
+            d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
+            num[:, k] = d / 2e-6
+        np.testing.assert_allclose(F, num, atol=1e-5)
+
+
+def test_ctrv_estimates_heading_and_turn_rate_of_a_turning_target():
+    # a car on a circle of 15 m at 3 m/s (ψ̇ = 0.2 rad/s), positions with σ 0.1 m at 20 Hz
+    rng = np.random.default_rng(2)
+    R = 0.1**2 * np.eye(2)
+    cfg = TargetFilterConfig(model="ctrv", accel_psd=0.5, speed_accel_psd=0.01, turn_accel_psd=1e-3)
+    tr = TargetTracker(cfg)
+    errs = []
+    for k in range(600):
+        t = k * DT
+        p, v, _ = circle_truth(t)
+        tr.update(Measurement(t, p + 0.1 * rng.standard_normal(2), R, target_id=1))
+        if t > 10.0:
+            e = tr.estimate(1)
+            psi = np.arctan2(v[1], v[0])
+            errs.append(((e.heading - psi + np.pi) % (2 * np.pi) - np.pi, e.turn_rate - 0.2, *(e.velocity - v)))
+    e = tr.estimate(1)
+    assert tr.tracks[1].kf.turning and e.heading is not None and e.heading_cov.shape == (2, 2)
+    errs = np.array(errs)
+    assert np.degrees(np.abs(errs[:, 0]).mean()) < 1.0  # heading
+    assert np.abs(errs[:, 1]).mean() < 0.02  # turn rate, rad/s
+    assert np.abs(errs[:, 2:]).mean() < 0.05  # velocity s(cos ψ, sin ψ), m/s
+    assert e.covariance.shape == (4, 4) and np.all(np.linalg.eigvalsh(e.covariance) > 0)
+    # the velocity's covariance is the heading's across the velocity: v² σ_ψ²
+    u = np.array([-np.sin(e.heading), np.cos(e.heading)])
+    sp = float(np.hypot(*e.velocity))
+    assert u @ e.covariance[2:4, 2:4] @ u == pytest.approx(sp**2 * e.heading_cov[0, 0], rel=1e-6)
+
+
+def test_ctrv_starts_as_cv_and_a_cv_estimate_has_no_heading():
+    R = 0.1**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(model="ctrv"))
+    tr.update(Measurement(0.0, np.zeros(2), R, target_id=1))
+    e = tr.estimate(1)
+    assert not tr.tracks[1].kf.turning and e.heading is None and e.covariance.shape == (4, 4)
+    tr2 = TargetTracker(TargetFilterConfig(model="cv"))
+    tr2.update(Measurement(0.0, np.zeros(2), R, target_id=1))
+    assert tr2.estimate(1).heading is None
+
+
+def test_ctrv_reverses_heading_instead_of_negative_speed():
+    # a target that comes to a stop and backs up: the speed stays ≥ 0, the heading flips
+    R = 0.05**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(model="ctrv", accel_psd=1.0, speed_accel_psd=1.0, turn_accel_psd=1e-3))
+    for k in range(400):
+        t = k * DT
+        x = 2.0 * t if t < 5.0 else 10.0 - 2.0 * (t - 5.0)
+        tr.update(Measurement(t, np.array([x, 0.0]), R, target_id=1))
+    e = tr.estimate(1)
+    assert tr.tracks[1].kf.x[3] >= 0.0
+    np.testing.assert_allclose(e.velocity, [-2.0, 0.0], atol=0.3)

@@ -133,9 +133,26 @@ class LocalizationNoiseProfile(_Model):
 class TargetFilterConfig(_Model):
     """Settings of the per-target Kalman filter and of the tracker (policies: :mod:`encircle.perception.target_filter`)."""
 
-    model: Literal["cv", "ca"] = Field("cv", description="motion model: constant velocity or constant acceleration")
+    model: Literal["cv", "ca", "ctrv"] = Field(
+        "cv",
+        description="motion model: constant velocity, constant acceleration, or constant turn rate and velocity "
+        "(ctrv: state [n, e, ψ, speed, ψ̇], an extended Kalman filter; it starts as cv until the speed is known)",
+    )
     accel_psd: float = Field(1.0, gt=0.0, le=1e6, description="CV: white-acceleration spectral density, m²/s³ (0 < x ≤ 1e6)")
     jerk_psd: float = Field(1.0, gt=0.0, le=1e6, description="CA: white-jerk spectral density, m²/s⁵ (0 < x ≤ 1e6)")
+    speed_accel_psd: float = Field(
+        0.01, gt=0.0, le=1e6, description="CTRV: white along-track acceleration spectral density, m²/s³ (0 < x ≤ 1e6)"
+    )
+    turn_accel_psd: float = Field(
+        1e-3, gt=0.0, le=1e6, description="CTRV: white turn-rate acceleration spectral density, rad²/s³ (0 < x ≤ 1e6)"
+    )
+    ctrv_start_sigmas: float = Field(
+        4.0,
+        gt=0.0,
+        le=1e3,
+        description="CTRV: the cv start phase ends once the speed exceeds this many standard deviations of the "
+        "velocity across it (0 < x ≤ 1000): the heading is then known well enough to linearize around",
+    )
     init_vel_sigma: float = Field(5.0, gt=0.0, le=1e4, description="initial velocity std. dev. at track start, m/s (0 < x ≤ 1e4)")
     init_acc_sigma: float = Field(2.0, gt=0.0, le=1e4, description="CA: initial acceleration std. dev., m/s² (0 < x ≤ 1e4)")
     gate_probability: float | None = Field(
@@ -176,7 +193,7 @@ class TargetFilterConfig(_Model):
 
     @property
     def state_dim(self) -> int:
-        return 4 if self.model == "cv" else 6
+        return {"cv": 4, "ca": 6, "ctrv": 5}[self.model]
 
 
 class HeadingConfig(_Model):

@@ -11,7 +11,18 @@ Motion models (continuous white-noise models, discretized exactly):
 * ``"cv"`` — constant velocity, state ``[n, e, v_n, v_e]``, white acceleration of spectral density
   ``accel_psd`` (m²/s³): per axis ``Q = q [[dt³/3, dt²/2], [dt²/2, dt]]``;
 * ``"ca"`` — constant acceleration, state ``[n, e, v_n, v_e, a_n, a_e]``, white jerk of spectral density
-  ``jerk_psd`` (m²/s⁵): per axis ``Q = q [[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]]``.
+  ``jerk_psd`` (m²/s⁵): per axis ``Q = q [[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]]``;
+* ``"ctrv"`` — constant turn rate and velocity (a ground vehicle moves along its heading), state
+  ``[n, e, ψ, s, ω]`` (heading, speed, turn rate), an extended Kalman filter (:class:`CtrvTargetFilter`):
+  exact CTRV motion ``ṅ = s cos ψ, ė = s sin ψ, ψ̇ = ω``, white along-track acceleration of spectral
+  density ``speed_accel_psd`` (m²/s³; per step ``q [[dt³/3 uuᵀ, dt²/2 u], [dt²/2 uᵀ, dt]]`` on
+  ``(n, e, s)``, u the heading) and white turn-rate acceleration ``turn_accel_psd`` (rad²/s³, the CV block
+  on ``(ψ, ω)``). The heading and turn rate are estimated from the positions with the motion's own
+  constraint (no sideways velocity), instead of from the velocity's direction afterwards. A track
+  starts as ``"cv"`` (``accel_psd``) and turns into CTRV once the speed exceeds ``ctrv_start_sigmas``
+  standard deviations of the velocity (the heading is then known well enough to linearize around); its
+  ψ̇ then starts at 0 with σ 0.1 rad/s. Its estimates report ``χ`` and the 4×4 covariance of
+  ``[n, e, v_n, v_e]`` (first order), plus ``heading``, ``turn_rate`` and their covariance.
 
 Policies (documented choices; the paper is silent on all of them):
 
@@ -65,6 +76,10 @@ __all__ = [
     "Measurement",
     "TargetEstimate",
     "KalmanTargetFilter",
+    "CtrvTargetFilter",
+    "make_filter",
+    "ctrv_transition",
+    "ctrv_process_noise",
     "TargetTracker",
     "transition_matrix",
     "process_noise",
@@ -99,6 +114,9 @@ class TargetEstimate:
     confirmed: bool
     n_updates: int
     last_update_t: float
+    heading: float | None = None  # CTRV: ψ (rad) and ψ̇ (rad/s) with their 2×2 covariance; else None
+    turn_rate: float | None = None
+    heading_cov: np.ndarray | None = None
 
     @property
     def chi(self) -> np.ndarray:
@@ -171,6 +189,12 @@ class KalmanTargetFilter:
     def q(self) -> float:
         return self.config.accel_psd if self.config.model == "cv" else self.config.jerk_psd
 
+    def chi(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]:
+        """Predicted to ``t``: position, velocity, acceleration (CA, else None), the state covariance
+        (``[n, e, v_n, v_e(, a_n, a_e)]``) and ``None`` (no heading state)."""
+        x, P = self.predicted(t)
+        return x[:2].copy(), x[2:4].copy(), (x[4:6].copy() if x.size == 6 else None), P, None
+
     def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """State and covariance predicted to ``t >= self.t`` (pure; the filter is not changed)."""
         dt = float(t) - self.t
@@ -216,10 +240,160 @@ class KalmanTargetFilter:
         return True, d2
 
 
+def _wrap_angle(a: float) -> float:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def ctrv_transition(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact CTRV motion of ``x = [n, e, ψ, s, ω]`` over ``dt`` and its Jacobian ``∂x₁/∂x`` (5×5)."""
+    n, e, psi, sp, w = (float(v) for v in x)
+    p1 = psi + w * dt
+    c0, s0, c1, s1 = np.cos(psi), np.sin(psi), np.cos(p1), np.sin(p1)
+    F = np.eye(5)
+    F[2, 4] = dt
+    if abs(w) > 1e-4:
+        dn, de = sp / w * (s1 - s0), sp / w * (c0 - c1)
+        F[0, 2], F[0, 3], F[0, 4] = sp / w * (c1 - c0), (s1 - s0) / w, sp * c1 * dt / w - sp * (s1 - s0) / w**2
+        F[1, 2], F[1, 3], F[1, 4] = sp / w * (s1 - s0), (c0 - c1) / w, sp * s1 * dt / w - sp * (c0 - c1) / w**2
+    else:  # second order in ω·dt
+        h = 0.5 * dt * dt
+        dn, de = sp * dt * c0 - sp * w * h * s0, sp * dt * s0 + sp * w * h * c0
+        F[0, 2], F[0, 3], F[0, 4] = -sp * dt * s0 - sp * w * h * c0, dt * c0 - w * h * s0, -sp * h * s0
+        F[1, 2], F[1, 3], F[1, 4] = sp * dt * c0 - sp * w * h * s0, dt * s0 + w * h * c0, sp * h * c0
+    return np.array([n + dn, e + de, _wrap_angle(p1), sp, w]), F
+
+
+def ctrv_process_noise(x: np.ndarray, dt: float, q_speed: float, q_turn: float) -> np.ndarray:
+    """Discrete process noise of the CTRV model (module docstring), along the mid-step heading."""
+    psi = float(x[2]) + 0.5 * float(x[4]) * dt
+    u = np.array([np.cos(psi), np.sin(psi)])
+    Q = np.zeros((5, 5))
+    Q[:2, :2] = q_speed * dt**3 / 3.0 * np.outer(u, u)
+    Q[:2, 3] = Q[3, :2] = q_speed * dt**2 / 2.0 * u
+    Q[3, 3] = q_speed * dt
+    Q[np.ix_([2, 4], [2, 4])] = q_turn * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    return Q
+
+
+class CtrvTargetFilter:
+    """Extended Kalman filter on the CTRV model for one target (module docstring, ``"ctrv"``); the same
+    interface as :class:`KalmanTargetFilter`. ``turning`` is False during the constant-velocity start,
+    while ``x``/``P`` are the CV filter's ``[n, e, v_n, v_e]``."""
+
+    INIT_TURN_SIGMA = 0.1  # rad/s: a ground vehicle's usual turn rates
+
+    def __init__(self, config: TargetFilterConfig, t: float, position: np.ndarray, cov: np.ndarray):
+        self.config = config
+        self._cv_cfg = config.model_copy(update={"model": "cv"})
+        self.H = np.zeros((2, 5))
+        self.H[0, 0] = self.H[1, 1] = 1.0
+        self.initialize(t, position, cov)
+
+    def initialize(self, t: float, position: np.ndarray, cov: np.ndarray) -> None:
+        self._cv = KalmanTargetFilter(self._cv_cfg, t, position, cov)
+        self.turning = False
+        self.t, self.x, self.P = self._cv.t, self._cv.x, self._cv.P
+
+    def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance predicted to ``t >= self.t`` (pure)."""
+        if not self.turning:
+            return self._cv.predicted(t)
+        dt = float(t) - self.t
+        if dt < 0.0:
+            raise ValueError(f"cannot predict backwards: filter time {self.t}, requested {t}")
+        if dt == 0.0:
+            return self.x.copy(), self.P.copy()
+        x1, F = ctrv_transition(self.x, dt)
+        Q = ctrv_process_noise(self.x, dt, self.config.speed_accel_psd, self.config.turn_accel_psd)
+        P1 = F @ self.P @ F.T + Q
+        return x1, 0.5 * (P1 + P1.T)
+
+    def predict(self, t: float) -> None:
+        if not self.turning:
+            self._cv.predict(t)
+            self.t, self.x, self.P = self._cv.t, self._cv.x, self._cv.P
+            return
+        self.x, self.P = self.predicted(t)
+        self.t = max(self.t, float(t))
+
+    def innovation(self, t: float, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        x, P = self.predicted(t)
+        nu = np.asarray(z, float)[:2] - x[:2]
+        S = P[:2, :2] + np.asarray(R, float)
+        return nu, S, float(nu @ np.linalg.solve(S, nu))
+
+    def update(self, t: float, z: np.ndarray, R: np.ndarray, gate: float = float("inf")) -> tuple[bool, float]:
+        """Predict to ``t``, then update with ``z`` if ``d² <= gate`` (as :meth:`KalmanTargetFilter.update`)."""
+        if not self.turning:
+            ok, d2 = self._cv.update(t, z, R, gate)
+            self.t, self.x, self.P = self._cv.t, self._cv.x, self._cv.P
+            if ok:
+                self._maybe_start_turning()
+            return ok, d2
+        self.predict(t)
+        R = np.asarray(R, float)
+        nu = np.asarray(z, float)[:2] - self.x[:2]
+        S = self.P[:2, :2] + R
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        if not d2 <= gate:
+            return False, d2
+        K = np.linalg.solve(S, self.H @ self.P).T
+        x = self.x + K @ nu
+        IKH = np.eye(5) - K @ self.H
+        P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        x[2] = _wrap_angle(float(x[2]))
+        if x[3] < 0.0:  # moving backwards along ψ is moving forwards along ψ + π
+            x[2], x[3] = _wrap_angle(float(x[2]) + np.pi), -x[3]
+            J = np.diag([1.0, 1.0, 1.0, -1.0, 1.0])
+            P = J @ P @ J.T
+        self.x, self.P = x, 0.5 * (P + P.T)
+        return True, d2
+
+    def _maybe_start_turning(self) -> None:
+        x, P = self._cv.x, self._cv.P
+        vn, ve = float(x[2]), float(x[3])
+        sp = float(np.hypot(vn, ve))
+        if sp <= 0.0 or sp < self.config.ctrv_start_sigmas * np.sqrt(max(float(np.trace(P[2:4, 2:4])), 0.0)):
+            return
+        J = np.zeros((5, 4))  # ∂[n, e, ψ, s, ω]/∂[n, e, v_n, v_e]
+        J[0, 0] = J[1, 1] = 1.0
+        J[2, 2], J[2, 3] = -ve / sp**2, vn / sp**2
+        J[3, 2], J[3, 3] = vn / sp, ve / sp
+        P5 = J @ P @ J.T
+        P5[4, 4] = self.INIT_TURN_SIGMA**2
+        self.x = np.array([x[0], x[1], np.arctan2(ve, vn), sp, 0.0])
+        self.P = 0.5 * (P5 + P5.T)
+        self.turning = True
+
+    def chi(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]:
+        """Predicted to ``t``: position, velocity ``s (cos ψ, sin ψ)``, ``None`` (no acceleration fed
+        forward), the first-order 4×4 covariance of ``[n, e, v_n, v_e]`` and ``(ψ, ω, their 2×2
+        covariance)`` (``None`` during the CV start)."""
+        if not self.turning:
+            return self._cv.chi(t)
+        x, P = self.predicted(t)
+        psi, sp = float(x[2]), float(x[3])
+        c, s_ = np.cos(psi), np.sin(psi)
+        J = np.zeros((4, 5))
+        J[0, 0] = J[1, 1] = 1.0
+        J[2, 2], J[2, 3] = -sp * s_, c
+        J[3, 2], J[3, 3] = sp * c, s_
+        P4 = J @ P @ J.T
+        hc = P[np.ix_([2, 4], [2, 4])].copy()
+        return x[:2].copy(), sp * np.array([c, s_]), None, 0.5 * (P4 + P4.T), (psi, float(x[4]), hc)
+
+
+def make_filter(config: TargetFilterConfig, t: float, position: np.ndarray, cov: np.ndarray):
+    """The per-target filter of ``config.model``: :class:`CtrvTargetFilter` or :class:`KalmanTargetFilter`."""
+    if config.model == "ctrv":
+        return CtrvTargetFilter(config, t, position, cov)
+    return KalmanTargetFilter(config, t, position, cov)
+
+
 @dataclass
 class _Track:
     target_id: Hashable
-    kf: KalmanTargetFilter
+    kf: KalmanTargetFilter | CtrvTargetFilter
     created_t: float
     last_update_t: float
     hit_times: deque = field(default_factory=deque)
@@ -350,7 +524,7 @@ class TargetTracker:
                 tid = next(self._auto_ids)
         tr = self.tracks.get(tid)
         if tr is None:
-            kf = KalmanTargetFilter(cfg, m.t, m.position, m.cov)
+            kf = make_filter(cfg, m.t, m.position, m.cov)
             tr = _Track(tid, kf, created_t=float(m.t), last_update_t=float(m.t), auto=m.target_id is None)
             self.tracks[tid] = tr
             self._hit(tr, m)
@@ -402,9 +576,9 @@ class TargetTracker:
 
     def _estimate(self, target_id: Hashable, tr: _Track, t: float | None) -> TargetEstimate:
         tt = tr.kf.t if t is None else max(float(t), tr.kf.t)
-        x, P = tr.kf.predicted(tt)
-        acc = x[4:6].copy() if x.size == 6 else None
-        return TargetEstimate(target_id, tt, x[:2].copy(), x[2:4].copy(), acc, P, tr.confirmed, tr.n_updates, tr.last_update_t)
+        pos, vel, acc, P, head = tr.kf.chi(tt)
+        psi, w, hc = head if head is not None else (None, None, None)
+        return TargetEstimate(target_id, tt, pos, vel, acc, P, tr.confirmed, tr.n_updates, tr.last_update_t, psi, w, hc)
 
     def estimates(self, t: float | None = None, include_tentative: bool = False) -> dict[Hashable, TargetEstimate]:
         """χ of every (confirmed) live track, predicted to ``t``."""

@@ -9,6 +9,10 @@
 # sizes 3 + 2 + 2, gains designed for eta = 1. The localization noise profile is the issue's default:
 # pixel sigma 2 px, attitude sigma 0.3°/axis/frame, position sigma 2 cm horizontal / 3 cm vertical,
 # height error sigma 5 cm, 20 Hz detections with 5 % missed.
+# Target filter: constant velocity with white acceleration 0.003 m²/s³ (was 0.05 until 2026-12-15):
+# the cars' wander accelerates them by ~0.03 m/s² over 15-60 s, and the heading the arcs turn by
+# comes from the estimated velocity, so a quieter velocity is worth more than its ~1.2 s lag
+# (docs/design.md §7).
 name: paper-localize-track
 description: 3 recon (14, 16, 5 m) locate 3 moving cars; 7 hunters in 3 groups track behind them
 seed: 3
@@ -31,7 +35,7 @@ perception:
       position_sigma_h_m: 0.02
       position_sigma_v_m: 0.03
       height_sigma_m: 0.05
-  filter: {model: cv, accel_psd: 0.05}
+  filter: {model: cv, accel_psd: 0.003}
   frames_to_save: 4
 targets:
   - id: V1
