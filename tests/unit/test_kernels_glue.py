@@ -121,12 +121,15 @@ def _run(n: int):
 
 
 def test_a_run_through_the_glue_kernels_and_the_noise_thread_is_the_numpy_run(monkeypatch):
-    """4,000 hunters (noise drawn ahead, glue kernels) against the same run with both off: every logged array."""
+    """4,000 hunters (noise and the 200 targets' states computed ahead, glue kernels) against the same run with
+    all three off: every logged array."""
     import encircle.sim.sensors as S
+    import encircle.sim.targets as TG
 
     res = _run(4000)
     monkeypatch.setattr(C, "GLUE_MIN_N", 10**9)
     monkeypatch.setattr(S, "PREFETCH_MIN_N", 10**9)
+    monkeypatch.setattr(TG, "PREFETCH_MIN_TARGETS", 10**9)  # 200 targets: computed ahead in the first run
     ref = _run(4000)
     for k in ("pos", "vel", "euler", "cmd", "slot", "track_err", "nn_dist", "limited", "target_pos"):
         np.testing.assert_array_equal(np.asarray(getattr(res.log, k)), np.asarray(getattr(ref.log, k)), err_msg=k)

@@ -186,3 +186,29 @@ def test_recorded_rows_are_the_per_row_loops_numbers():
     book = SlotBook(m)
     np.testing.assert_array_equal(book.phases_at(t), [book.phase_at(float(x)) for x in t])
     assert len(set(book.phases_at(log.t).tolist())) == len(m.scenario.phases) > 1
+
+
+def test_target_states_computed_ahead_are_the_same():
+    """``TargetSet.prefetch`` (the next period's states on a helper thread): the arrays of computing them in
+    the call, for a set of every built-in kind; a prefetch for another time is not used; a set with a
+    user's own class does not prefetch (its ``state`` may read what the period changes)."""
+    trs = [tr for tr in _mixed_targets() if not isinstance(tr, _Parabola)] * 25  # 225 targets of the built-in kinds
+    assert len(trs) >= T.PREFETCH_MIN_TARGETS
+    ahead, plain = T.TargetSet(trs), T.TargetSet(trs)
+    last = ahead.initial_heading.copy()
+    try:
+        for k in range(40):
+            t = 0.05 * k
+            a, b = ahead.at(t, last), plain.at(t, last)
+            for x, y in zip((a.p, a.v, a.a, a.psi, a.psi_dot), (b.p, b.v, b.a, b.psi, b.psi_dot)):
+                np.testing.assert_array_equal(x, y)
+            last = a.psi
+            ahead.prefetch(0.05 * (k + 1) if k % 7 else 99.0)  # every 7th a time that does not come
+        assert ahead._pool is not None
+    finally:
+        ahead.close()
+    ahead.close()
+    assert ahead._pool is None
+    own = T.TargetSet(_mixed_targets() * 25)
+    own.prefetch(1.0)
+    assert own._pool is None and own._ahead is None

@@ -123,6 +123,7 @@ def simulate(
         rec = _periods(K, T, m, law, sensor, book, refs, rec, gains, edges, state, targets, progress)
     finally:
         sensor.close()
+        targets.close()
     extra: dict[str, object] = {} if refs.perception is None else {"perception": refs.perception}
     if law.deadlock is not None:
         extra["deadlock"] = law.deadlock.counters()
@@ -135,6 +136,8 @@ def _periods(K, T, m, law, sensor, book, refs, rec, gains, edges, state, targets
     for k in range(K):
         t = k * T
         truth = targets.at(t, last_psi)  # 1
+        if k + 1 < K:
+            targets.prefetch((k + 1) * T)  # the next period's, on a helper thread (large sets only)
         last_psi = truth.psi if truth.psi is not None else last_psi
         p_meas, v_meas = sensor.measure_pv(state.pos, state.vel)  # 2 (the attitude's noise is drawn, not used)
         target, hold = refs(k, t, state, truth, p_meas)  # 3

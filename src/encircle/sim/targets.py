@@ -7,6 +7,7 @@ its ``initial_heading``.
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -153,6 +154,11 @@ class SmoothRandom(Trajectory):
         return _v3(p), _v3(v), _v3(a)
 
 
+#: :meth:`TargetSet.prefetch` works for sets of this many targets and more (a 10,000-hunter swarm has 500:
+#: ≈ 0.5 ms of numpy per period; below, the hand-over costs about what it saves)
+PREFETCH_MIN_TARGETS = 200
+
+
 class TargetSet:
     """The M trajectories of a mission evaluated together: :meth:`at` gives every target's state and
     heading at t as ``(M, 3)`` / ``(M,)`` arrays, each built-in kind (static, constant velocity, circle,
@@ -171,9 +177,36 @@ class TargetSet:
         self._parts = [
             (np.array(idx, dtype=np.intp), _VECTORIZED.get(k, _Other)([self.targets[i] for i in idx])) for k, idx in kinds.items()
         ]
+        self._pool: ThreadPoolExecutor | None = None
+        self._ahead: tuple[float, Future] | None = None
+
+    def prefetch(self, t: float) -> None:
+        """Start computing :meth:`states` at t on a helper thread (numpy's loops release the GIL), for the next
+        :meth:`states` / :meth:`at` call of that very t to take (the simulator: the next period's targets while
+        this period runs). Only for sets of at least :data:`PREFETCH_MIN_TARGETS` targets, all of the built-in
+        kinds (pure functions of t; another class's ``state`` may read what the period changes); otherwise
+        nothing. The same numbers: the same function of t. :meth:`close` stops the helper."""
+        if self.m < PREFETCH_MIN_TARGETS or any(isinstance(part, _Other) for _, part in self._parts):
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="encircle-targets")
+        self._ahead = (t, self._pool.submit(self._states, t))
+
+    def close(self) -> None:
+        """Stop :meth:`prefetch`'s helper thread (idempotent)."""
+        self._ahead = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p, v, a)``, each ``(M, 3)``, at t."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == t:
+            return ahead[1].result()
+        return self._states(t)
+
+    def _states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         p, v, a = np.zeros((self.m, 3)), np.zeros((self.m, 3)), np.zeros((self.m, 3))
         for idx, part in self._parts:  # one entry per kind of trajectory, not per target
             p[idx], v[idx], a[idx] = part.state(t)
