@@ -109,6 +109,7 @@ def main() -> None:
     )
     ap.add_argument("--yolo", type=float, default=0.0, help="seconds of wall time for the YOLO recon figure (0: skip)")
     ap.add_argument("--yolo-group", type=int, default=0, help="also: in process with YOLO on r2, every N periods (0: skip)")
+    ap.add_argument("--profile", type=Path, default=None, help="--processes: cProfile every process into DIR (ENCIRCLE_PROFILE)")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
 
@@ -143,6 +144,8 @@ def main() -> None:
             f"distributed, in process (no truth in any agent; {a.target_loss:.0%} of the estimates lost)", dist, base
         )
     if a.processes:
+        if a.profile is not None:
+            os.environ["ENCIRCLE_PROFILE"] = str(a.profile.resolve())
         out["distributed_processes"] = processes_figure(scn, a, base)
     if a.yolo > 0:
         out["yolo"] = yolo_figure(a.yolo, scn.seed)
@@ -219,9 +222,39 @@ def processes_figure(scn, a, base) -> dict | str:
                 f"p99 {st['latency_p99_s']} s, processing p50 {st.get('process_p50_s')} s"
             )
         flagged = _flag_times(sw / "logs", out_dir, res.mission, kill) if kill else None
+        budget = _cpu_budget(pm["swarm"], res.mission, s)
         if a.out is None:
             print("  (run folder removed; --out DIR keeps it)")
-        return {"groups": rows, "real_time": lag, "recon": s, "kill": flagged, "wall_s": wall}
+        return {"groups": rows, "real_time": lag, "recon": s, "kill": flagged, "wall_s": wall, "cpu_budget": budget}
+
+
+def _cpu_budget(sw: dict, mission, recon: dict) -> dict:
+    """CPU seconds per simulated second of each process kind (each process's own ``getrusage`` over the
+    mission, mosquitto's from ``/proc``): load-independent, so the sum says whether the run can keep real
+    time on an idle machine of ``os.cpu_count()`` cores."""
+    kinds: dict[str, list[float]] = {}
+    threads: dict[str, dict[str, float]] = {}
+    for i, name in enumerate(mission.ids):
+        c = (sw.get("agents", {}).get(name) or {}).get("cpu")
+        if not c or c.get("cpu_per_sim_s") is None:
+            continue
+        kind = "hunter" if mission.hunter[i] else f"recon ({(recon.get(name) or {}).get('detector', '?')})"
+        kinds.setdefault(kind, []).append(c["cpu_per_sim_s"])
+        if not mission.hunter[i]:
+            threads[name] = {k: round(v / max(c["sim_s"], 1e-9), 4) for k, v in c.get("threads_cpu_s", {}).items()}
+    g = (sw.get("ground_station") or {}).get("cpu")
+    if g and g.get("cpu_per_sim_s") is not None:
+        kinds["ground station"] = [g["cpu_per_sim_s"]]
+    b = sw.get("broker_cpu")
+    if b and b.get("cpu_per_sim_s") is not None:
+        kinds["broker (mosquitto)"] = [b["cpu_per_sim_s"]]
+    rows = {k: {"n": len(v), "mean": float(np.mean(v)), "max": float(np.max(v)), "sum": float(np.sum(v))} for k, v in kinds.items()}
+    total = sum(r["sum"] for r in rows.values())
+    print(f"  CPU budget (CPU s per simulated s; {os.cpu_count()} cores available):")
+    for k, r in rows.items():
+        print(f"    {k:24s} n={r['n']}  each {r['mean']:.3f} (max {r['max']:.3f})  sum {r['sum']:.3f}")
+    print(f"    {'total':24s} {total:.3f} cores" + (f"  (recon threads per sim s: {threads})" if threads else ""))
+    return {"kinds": rows, "total_cores": total, "recon_threads": threads}
 
 
 def _real_time(logs: Path, scn, mission, t0: float | None) -> dict:

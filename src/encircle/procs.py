@@ -346,3 +346,82 @@ def _signal_group(proc: subprocess.Popen, sig: int, leader_gone: bool = False) -
     except PermissionError:  # pragma: no cover - the pid was reused by a process we do not own
         if not leader_gone:
             proc.send_signal(sig)
+
+
+# ------------------------------------------------------------------------------------------ CPU accounting
+
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def pid_cpu_s(pid: int, task: int | None = None) -> float | None:
+    """CPU seconds (user + system) a process (or one of its threads, ``task`` = its native id) has used,
+    from ``/proc/PID[/task/TID]/stat``; None when it is gone. Counts what the process ran, not the wall
+    time it waited: a load-independent measure of its work (up to cache and frequency effects)."""
+    path = f"/proc/{pid}/stat" if task is None else f"/proc/{pid}/task/{task}/stat"
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+        fields = data[data.rindex(b")") + 2 :].split()
+        return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # utime, stime (fields 14, 15 of stat)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class CpuMeter:
+    """This process's CPU time from a start mark: in total (``resource.getrusage``: every thread) and per
+    Python thread by name (``/proc/self/task``, clock ticks), over the wall time between the marks and
+    per second of simulated (mission) time — the work a process needs, whatever the machine's load."""
+
+    def __init__(self) -> None:
+        self.t_wall = time.time()
+        self.cpu0 = self._cpu()
+        self.threads0 = self._threads()
+
+    @staticmethod
+    def _cpu() -> float:
+        import resource
+
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    @staticmethod
+    def _threads() -> dict[str, float]:
+        import threading
+
+        out: dict[str, float] = {}
+        pid = os.getpid()
+        for t in threading.enumerate():
+            if t.native_id is None:
+                continue
+            c = pid_cpu_s(pid, t.native_id)
+            if c is not None:
+                name = "main" if t is threading.main_thread() else t.name.split("-")[0] if t.name.startswith("paho") else t.name
+                out[name] = out.get(name, 0.0) + c
+        return out
+
+    def report(self, sim_s: float) -> dict:
+        """CPU seconds since the mark, wall seconds, and both per simulated second ``sim_s``."""
+        import resource
+
+        cpu = self._cpu() - self.cpu0
+        wall = time.time() - self.t_wall
+        th = {k: round(v - self.threads0.get(k, 0.0), 3) for k, v in self._threads().items()}
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        return {
+            "cpu_s": round(cpu, 4),
+            "wall_s": round(wall, 3),
+            "sim_s": round(float(sim_s), 3),
+            "cpu_per_sim_s": None if sim_s <= 0 else round(cpu / sim_s, 4),
+            "threads_cpu_s": th,
+            "voluntary_switches": ru.ru_nvcsw,
+            "involuntary_switches": ru.ru_nivcsw,
+        }
+
+
+def profile_path(name: str) -> str | None:
+    """``ENCIRCLE_PROFILE=DIR``: where a process writes its cProfile statistics (``DIR/NAME.prof``)."""
+    d = os.environ.get("ENCIRCLE_PROFILE")
+    if not d:
+        return None
+    os.makedirs(d, exist_ok=True)
+    return os.path.join(d, f"{name}.prof")

@@ -69,6 +69,11 @@ def agent_cmd(
     detector: str | None = typer.Option(None, help="fused recon: camera_model | yolo (default: the scenario's)"),
     yolo_model: str | None = typer.Option(None, help="fused recon: YOLO ONNX model (default: the shipped int8 one)"),
     target_loss: float = typer.Option(0.0, help="fault injection: share of received TARGET messages dropped"),
+    vehicle_kernel: str = typer.Option(
+        "numba",
+        help="own simulated rigid body: numba (the compiled kernel, the same numbers within 1e-9, ~20x less CPU per "
+        "period) | scenario (its vehicle.backend)",
+    ),
     hold_after: float = typer.Option(0.5, help="failsafe: all silent this long -> hold position (s)"),
     land_after: float = typer.Option(10.0, help="failsafe: ground station silent this long -> land (s)"),
     geofence_radius: float = typer.Option(500.0, help="failsafe: horizontal radius about the origin (m)"),
@@ -131,6 +136,7 @@ def agent_cmd(
             options=opt,
             vehicle=vehicle,
             vehicle_cut=_cut(vehicle_cut),
+            vehicle_kernel=vehicle_kernel,
         )
     except (ScenarioError, ValueError, KeyError) as exc:
         _fail(str(exc))

@@ -358,6 +358,7 @@ class Agent:
         self._stale_since = math.inf
         self.link_status = LinkStatus.ONLINE
         self.k = 0
+        self.cpu: dict | None = None  # a process's CPU use over the mission (encircle.procs.CpuMeter), set by agent_main
 
     # ------------------------------------------------------------------------------------------ wiring
 
@@ -1085,6 +1086,7 @@ class Agent:
             "neighbour_events": [list(e) for e in self.table.events],
             "options": {k: (v if not isinstance(v, GeodeticOrigin) else asdict(v)) for k, v in asdict(self.opt).items()},
             **self._target_summary(),
+            "cpu": self.cpu,
             "vehicle": {**asdict(self.link.status()), **(self.link.summary() if hasattr(self.link, "summary") else {})},
         }
 

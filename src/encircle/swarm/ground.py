@@ -196,6 +196,7 @@ class GroundStation:
         self.t0: float | None = None
         self.messages = 0
         self.heartbeat_enabled = True
+        self.cpu: dict | None = None  # a process's CPU use over the mission (encircle.procs.CpuMeter), set by ground_main
         transport.subscribe(f"{swarm_prefix(swarm)}/#", qos=1)
 
     # ------------------------------------------------------------------------------------------ helpers
@@ -580,6 +581,7 @@ class GroundStation:
             "tracks": self.tracks(),
             "recon": self.recon_links(),
             "events": self.events,
+            "cpu": self.cpu,
             "commands": {
                 cid: {
                     "kind": p.msg.kind.name,
@@ -745,7 +747,8 @@ def ground_main(
     the loopback behind basic auth with the ground-station user's broker credentials."""
     from encircle.comms.broker import GROUND_STATION_USER
     from encircle.config.scenario import load_scenario
-    from encircle.swarm.process import connect_transport, stop_flag, touch
+    from encircle.procs import CpuMeter
+    from encircle.swarm.process import _dump_profile, _profiler, connect_transport, stop_flag, touch
 
     scn = load_scenario(scenario, overrides)
     tr, password = connect_transport(GROUND_STATION_USER, broker, credentials, ca_cert)
@@ -769,10 +772,16 @@ def ground_main(
         gs.start(start)
         if rec is not None:
             rec.header_update(time.time(), {"t0": start})
+        meter = CpuMeter()
+        prof = _profiler("ground")
         try:
             _ground_loop(gs, scn, start, scn.duration_s if duration_s is None else duration_s, lockstep, schedule, stop, hook)
         except KeyboardInterrupt:
             pass
+        finally:
+            _dump_profile(prof, "ground")
+            mt = gs.mission_time()
+            gs.cpu = meter.report(min(mt if mt is not None else 0.0, scn.duration_s if duration_s is None else duration_s))
         return 0
     finally:
         _ground_close(gs, tr, rec, server, summary)

@@ -37,7 +37,7 @@ import yaml
 from encircle.comms.broker import AgentSpec, BrokerSetup, MosquittoBroker, Role, generate_swarm_config, private_runtime_dir
 from encircle.comms.transport import InProcessBus
 from encircle.config.scenario import Scenario
-from encircle.procs import Children, Guardian, child_popen_kwargs
+from encircle.procs import Children, Guardian, child_popen_kwargs, pid_cpu_s
 from encircle.sim.mission import build_mission
 from encircle.staging import SCRATCH, lock_path, output_lock, scratch_dir, staged_dir
 from encircle.swarm.agent import Agent, AgentOptions
@@ -326,6 +326,7 @@ class _SwarmSession:
         self.children = Children(clock=self.mission_time, guardian=self.guardian)
         self.names = ["ground"] + [f"agent-{i}" for i in range(m.n)]
         self.error: str | None = None
+        self.broker_cpu: dict | None = None
         self.sitl = None
         if cfg.vehicle == "ardupilot-sitl":
             from encircle.geodesy import DEFAULT_ORIGIN
@@ -381,6 +382,10 @@ class _SwarmSession:
     def start_processes(self) -> None:
         """The broker, then the ground station and one process per agent, each added to the watch list."""
         cfg, common = self.cfg, self.common_args()
+        if cfg.vehicle == "sim" and not any("vehicle-kernel" in a for a in cfg.agent_args):
+            from encircle.swarm.process import warm_vehicle
+
+            warm_vehicle(cfg.scenario.model_copy(update={"vehicle": cfg.scenario.vehicle.model_copy(update={"backend": "numba"})}))
         self.broker.start()
         self.children.add("broker", "mosquitto", self.broker.process, str(self.broker.log_path))
         if self.sitl is not None:  # one ArduCopter SITL per agent, watched like every child
@@ -435,6 +440,7 @@ class _SwarmSession:
                 raise TimeoutError(f"not ready after {cfg.ready_timeout_s} s: {missing}")
             time.sleep(0.05)
         self.t0 = time.time() + 0.5
+        self._broker_cpu0 = (self.broker.pid, pid_cpu_s(self.broker.pid) if self.broker.pid else None)
         tmp = self.run / "start.tmp"
         tmp.write_text(json.dumps({"t0": self.t0}))
         tmp.rename(self.run / "start.json")
@@ -506,9 +512,22 @@ class _SwarmSession:
                 progress(min(K, int((now - t0) / T)), K)
             time.sleep(0.02)
         self._poll()
+        self._note_broker_cpu(t0)
         left = [c.name for c in self.children.running(("ground", "agent"))]
         for e in self.children.hung(left):
             self._report(e)
+
+    def _note_broker_cpu(self, t0: float) -> None:
+        """mosquitto's CPU seconds over the mission (``/proc``), where the same process ran all along."""
+        pid, c0 = getattr(self, "_broker_cpu0", (None, None))
+        c1 = pid_cpu_s(pid) if pid is not None and pid == self.broker.pid else None
+        sim = min(time.time() - t0, self.cfg.scenario.duration_s)
+        if c0 is not None and c1 is not None:
+            self.broker_cpu = {
+                "cpu_s": round(c1 - c0, 3),
+                "sim_s": round(sim, 3),
+                "cpu_per_sim_s": round((c1 - c0) / sim, 4) if sim > 0 else None,
+            }
 
     def stop(self) -> None:
         """Every child: the ground station and the agents first, then the SITLs and the broker (SIGTERM, then SIGKILL)."""
@@ -519,7 +538,7 @@ class _SwarmSession:
     def ground_summary(self) -> dict:
         """The ground station's counters: its last summary (written every second and at its end)."""
         p = self.run / "ground.json"
-        keys = ("messages", "accepted", "rejected", "agents", "commands", "alarms")
+        keys = ("messages", "accepted", "rejected", "agents", "commands", "alarms", "cpu")
         try:
             gsum = json.loads(p.read_text())
         except (OSError, ValueError):
@@ -585,6 +604,7 @@ class _SwarmSession:
             "outcome": result,
             "ground_station": self.ground_summary(),
             "agents": _agent_summaries(self.logs, self.m.n),
+            "broker_cpu": self.broker_cpu,
         }
         if self.sitl is not None:
             swarm["sitl"] = self.sitl.summary()
@@ -682,7 +702,8 @@ def _agent_summaries(logs: Path, n: int) -> dict:
         if p.exists():
             s = json.loads(p.read_text())
             out[s["agent"]] = {
-                k: s.get(k) for k in ("final_mode", "overruns", "resends", "accepted", "rejected", "max_used_age_s", "deadlock")
+                k: s.get(k)
+                for k in ("final_mode", "overruns", "resends", "accepted", "rejected", "max_used_age_s", "deadlock", "cpu")
             }
             out[s["agent"]]["events"] = [
                 e

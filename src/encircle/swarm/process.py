@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import json
 import time
+
+import numpy as np
 from pathlib import Path
 
 from encircle.comms.messages import LinkStatus, Mode, StatusMessage, encode
 from encircle.comms.topics import status_topic
+from encircle.procs import CpuMeter, profile_path
 from encircle.swarm.agent import Agent, AgentOptions
 
 
@@ -68,6 +71,25 @@ def connect_transport(user: str, broker: str, credentials: str | None, ca_cert: 
     return MqttTransport(user, host, port, username=user if password else None, password=password, ca_cert=ca, **kw), password
 
 
+def _profiler(name: str):
+    """``ENCIRCLE_PROFILE=DIR``: a running cProfile of this (main) thread, else None."""
+    if profile_path(name) is None:
+        return None
+    import cProfile
+
+    p = cProfile.Profile(time.thread_time)  # CPU time of this thread: the figures do not depend on the load
+    p.enable()
+    return p
+
+
+def _dump_profile(prof, name: str) -> None:
+    if prof is not None:
+        prof.disable()
+        path = profile_path(name)
+        if path is not None:
+            prof.dump_stats(path)
+
+
 def stop_flag() -> dict:
     """``{"flag": False}``, set to True by SIGTERM (the launcher's way to stop a process cleanly)."""
     import signal
@@ -97,6 +119,7 @@ def agent_main(
     vehicle: str = "sim",
     vehicle_cut: tuple[float, float] | None = None,
     land_timeout_s: float = 90.0,
+    vehicle_kernel: str = "numba",
 ) -> int:
     """``encircle agent``: one agent over MQTT until the end of the scenario (or SIGTERM / Ctrl-C).
 
@@ -104,12 +127,21 @@ def agent_main(
     :func:`encircle.flight.link.parse_vehicle_spec`): then before the MQTT start the agent connects,
     checks health, sets parameters, arms and takes off to its start point (:func:`fly_prepare`); at the
     end of the mission it lands (autopilot LAND) and waits until disarmed, then restores the parameters.
-    ``vehicle_cut`` = (T, D): fault injection, the MAVLink connection is closed at mission time T for D s."""
+    ``vehicle_cut`` = (T, D): fault injection, the MAVLink connection is closed at mission time T for D s.
+    ``vehicle_kernel``: ``numba`` flies the own simulated rigid body on the compiled kernel
+    (``vehicle.backend=numba``, :class:`~encircle.kernels.FastRigidBody`: the same model within 1e-9; the
+    numpy model on one agent costs ~8 ms of CPU per 50 ms period, half of a hunter's budget), loaded
+    before the agent reports ready; ``scenario``: the scenario's ``vehicle.backend``."""
     from encircle.comms.broker import agent_username
     from encircle.config.scenario import load_scenario
     from encircle.swarm.faults import LinkImpairment
 
     opt = options or AgentOptions()
+    if vehicle_kernel not in ("numba", "scenario"):
+        raise ValueError(f"vehicle kernel {vehicle_kernel!r}: numba | scenario")
+    overrides = dict(overrides or {})
+    if vehicle_kernel == "numba" and vehicle == "sim":
+        overrides.setdefault("vehicle.backend", "numba")
     scn = load_scenario(scenario, overrides)
     imp = LinkImpairment(loss, delay_s, jitter_s, seed=fault_seed * 100_003 + index + 1)
     will_msg = StatusMessage(index, 0xFFFFFFFF, time.time(), LinkStatus.OFFLINE, Mode.EMERGENCY)
@@ -133,6 +165,8 @@ def agent_main(
     link = make_vehicle_link(scn, index, vehicle, opt)
     agent = Agent(scn, index, tr, opt, vehicle=link)
     holder.append(agent)
+    if link is None:
+        warm_vehicle(scn)
     try:
         if link is not None:
             fly_prepare(agent, stop)
@@ -147,6 +181,8 @@ def agent_main(
             agent.link.hand_over()
             if vehicle_cut is not None:
                 _schedule_cut(agent, vehicle_cut)
+        meter = CpuMeter()
+        prof = _profiler(f"agent-{index}")
         try:
             if opt.lockstep:
                 agent.run_lockstep(stop=lambda: stop["flag"])
@@ -154,6 +190,9 @@ def agent_main(
                 agent.run_free(stop=lambda: stop["flag"])
         except KeyboardInterrupt:
             pass
+        finally:
+            _dump_profile(prof, f"agent-{index}")
+            agent.cpu = meter.report((agent.k + 1) * agent.T)
         agent._event("finished")
         if link is not None:
             fly_finish(agent, land_timeout_s)
@@ -165,6 +204,22 @@ def agent_main(
         if log_dir:
             agent.save(log_dir)
         tr.close()
+
+
+def warm_vehicle(scn) -> None:
+    """A compiled vehicle model (``vehicle.backend=numba``) compiles, or loads from numba's on-disk cache,
+    its kernel on its first step: do that now, on a throwaway model, not in the mission's first period
+    (the launcher does it once before it starts the agents, so that they all load the cache)."""
+    if scn.vehicle.backend != "numba" or scn.vehicle.model != "rigid_body":
+        return
+    from encircle.control.attitude import AttitudeSetpoint
+    from encircle.dynamics.base import SwarmState
+    from encircle.sim.mission import make_vehicle
+
+    z = np.zeros(1)
+    hover = np.full(1, 9.81 * scn.vehicle.mass_kg)
+    sp = AttitudeSetpoint(roll=z, pitch=z, yaw=z, thrust=hover, accel=np.zeros((1, 3)), limited=np.zeros(1, np.int64))
+    make_vehicle(scn).step(SwarmState.at_rest(np.array([[0.0, 0.0, -10.0]]), z), sp, scn.control.period_s)
 
 
 def make_vehicle_link(scn, index: int, vehicle: str, opt: AgentOptions):

@@ -319,6 +319,22 @@ class ReconWorker:
         self._thread.start()
 
     def _run(self) -> None:
+        from encircle.procs import profile_path
+
+        prof = None
+        if (path := profile_path(f"recon-{self.p.id}")) is not None:  # ENCIRCLE_PROFILE: this thread's own profile
+            import cProfile
+
+            prof = cProfile.Profile(time.thread_time)
+            prof.enable()
+        try:
+            self._loop()
+        finally:
+            if prof is not None and path is not None:
+                prof.disable()
+                prof.dump_stats(path)
+
+    def _loop(self) -> None:
         nxt = self.p.clock()
         rest = (1.0 - self.max_duty) / self.max_duty
         try:
