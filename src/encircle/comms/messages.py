@@ -36,6 +36,7 @@ The MQTT topics the messages are published on are defined in ``topics``.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -177,14 +178,20 @@ class StateMessage:
         )
 
     def position_ned(self, origin: tuple[float, float, float]) -> tuple[float, float, float]:
-        """Position in NED (m) about ``origin`` = (lat_deg, lon_deg, h_m) (pymap3d, WGS-84)."""
-        import pymap3d
-
-        n, e, d = pymap3d.geodetic2ned(self.lat_deg, self.lon_deg, self.alt_m, *origin)
-        return float(n), float(e), float(d)
+        """Position in NED (m) about ``origin`` = (lat_deg, lon_deg, h_m) (pymap3d, WGS-84; memoized: a
+        receiver's validator and its neighbour table convert the same state)."""
+        return _geodetic2ned(self.lat_deg, self.lon_deg, self.alt_m, *origin)
 
     def velocity_ned(self) -> tuple[float, float, float]:
         return self.v_n, self.v_e, self.v_d
+
+
+@functools.lru_cache(maxsize=256)
+def _geodetic2ned(lat: float, lon: float, alt: float, lat0: float, lon0: float, h0: float) -> tuple[float, float, float]:
+    import pymap3d
+
+    n, e, d = pymap3d.geodetic2ned(lat, lon, alt, lat0, lon0, h0)
+    return float(n), float(e), float(d)
 
 
 @dataclass(frozen=True, slots=True)

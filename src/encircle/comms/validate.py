@@ -356,9 +356,7 @@ class MessageValidator:
             if msg.speed > self.max_speed_mps:
                 return f"speed {msg.speed:.3f} m/s > {self.max_speed_mps}"
             if self.origin is not None:
-                import pymap3d
-
-                n, e, _ = pymap3d.geodetic2ned(msg.lat_deg, msg.lon_deg, msg.alt_m, *self.origin)
+                n, e, _ = msg.position_ned(self.origin)
                 r = math.hypot(n, e)
                 if not r <= self.max_range_m:
                     return f"{r:.0f} m from the origin (max {self.max_range_m})"

@@ -727,6 +727,13 @@ class Agent:
             return self.m.target_ids.index(path.target)
         return -1
 
+    def _mark_targets(self) -> None:
+        """Only the own target's heading filter runs (``EstimatedTrajectory.active``): the agent flies no
+        other group's formation."""
+        own = self._own_target()
+        for j, tr in enumerate(self.m.targets):
+            tr.active = j == own  # type: ignore[attr-defined]  # EstimatedTrajectory in a fused mission
+
     def _note_target_status(self, k: int, t: float) -> None:
         """The own target's fused estimate into the log; lost/back/acquired as events."""
         ti = self._own_target()
@@ -878,6 +885,8 @@ class Agent:
         if self.recon is not None:
             self.recon_step()
         c0 = time.perf_counter()
+        if self.fuser is not None:
+            self._mark_targets()
         tstates = self._target_states(t)
         if self.fuser is not None:
             self._note_target_status(k, t)

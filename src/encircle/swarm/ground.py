@@ -406,6 +406,10 @@ class GroundStation:
         self.track_status: dict[int, str] = {}
         self.echo_events = False  # print target/agent events on the terminal (encircle ground)
         self._last_print = -math.inf
+        #: how often a target's lost/back status is checked (the fused estimate predicted to now); the station
+        #: steps on every message burst (~50 Hz), and the flag is due within 1 s
+        self.track_check_s = 0.1
+        self._last_track_check = -math.inf
         self.recon_rx: dict[int, dict] = {}  # source -> {"times": deque of capture times, "lat": deque of latencies}
 
     def _on_estimate(self, msg: TargetEstimateMessage, t_recv: float) -> None:
@@ -505,7 +509,9 @@ class GroundStation:
             for a in self.agents.values():
                 if not a.lost and now - a.last_msg > self.lost_after_s:
                     self._flag_lost(a, "silent")
-            self._track_status(now)
+            if now - self._last_track_check >= self.track_check_s:  # not on every message: 10 Hz is enough
+                self._last_track_check = now
+                self._track_status(now)
             shows = self.recon_rx or any(a.vehicle is not None for a in self.agents.values())
             if self.echo_events and shows and now - self._last_print >= 5.0:
                 self._last_print = now

@@ -64,6 +64,11 @@ class EstimatedTrajectory(Trajectory):
         self.initial_heading = 0.0
         self.status = "none"
         self.heading_estimator = HeadingEstimator(heading)
+        #: the agent flies by this target's heading (its own group's target, or the one a LOCK names);
+        #: False: :meth:`heading` returns the last heading without running the filter — the formations of
+        #: the other groups, which this agent computes but never flies, need no estimated heading, and each
+        #: update costs a fusion of the track (the agent sets this every period, ``Agent._mark_targets``)
+        self.active = True
 
     def heading(self, t: float, last: float | None = None) -> tuple[float, float]:
         """(ψ, ψ̇) of the target from its fused velocity and that velocity's covariance
@@ -72,6 +77,8 @@ class EstimatedTrajectory(Trajectory):
         he = self.heading_estimator
         if not he.known and last is not None:
             he.psi = float(last)
+        if not self.active:
+            return float(he.psi), 0.0
         f = self.fuser.for_label(self.label, (self._t0() or 0.0) + t)
         if f is None or f.lost:
             return he.update(t, None, None)
