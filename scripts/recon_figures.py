@@ -258,10 +258,12 @@ def _cpu_budget(sw: dict, mission, recon: dict) -> dict:
 
 
 def _real_time(logs: Path, scn, mission, t0: float | None) -> dict:
-    """Every agent's period starts against the mission's schedule (``wall[k] − (t0 + kT)``, t0 the
-    recording's mission start; without it, the agent's first period) and its overruns."""
+    """Every agent's period starts against the mission's schedule (``start[k] − (t0 + kT)``, ``start``
+    the clock at the period's start, before its inbox and its 20 ms gather wait; t0 the recording's
+    mission start; without it, the agent's first period) and its overruns. (Logs without ``start``: the
+    clock at the control evaluation less the gather wait.)"""
     T = scn.control.period_s
-    lags, over, n = [], 0, 0
+    lags, ctl, over, n = [], [], 0, 0
     worst = ("", 0.0)
     for i in range(mission.n):
         p = logs / f"agent-{i}.npz"
@@ -270,13 +272,19 @@ def _real_time(logs: Path, scn, mission, t0: float | None) -> dict:
             continue
         with np.load(p) as z:
             kd = int(z["k_done"])
-            w = z["wall"][:kd]
+            wc = z["wall"][:kd]
+            if "start" in z.files and (z["start"][:kd] > 0).any():
+                w = z["start"][:kd]
+            else:
+                w = np.where(wc > 0, wc - 0.020, 0.0)
         ks = np.nonzero(w > 0)[0]
         if not len(ks):
             continue
         w = w[ks]
-        lag = w - ((w[0] - T * ks[0] if t0 is None else float(t0)) + T * ks)
+        sched = (w[0] - T * ks[0] if t0 is None else float(t0)) + T * ks
+        lag = w - sched
         lags.append(lag)
+        ctl.append(wc[ks] - sched)
         s = json.loads(js.read_text()) if js.exists() else {}
         over += int(s.get("overruns", 0))
         n += len(w)
@@ -290,6 +298,10 @@ def _real_time(logs: Path, scn, mission, t0: float | None) -> dict:
         "lag_p50_s": float(np.percentile(al, 50)),
         "lag_p99_s": float(np.percentile(al, 99)),
         "lag_max_s": float(al.max()),
+        # the clock at the control evaluation against the schedule (gather wait included; the figure the
+        # README quoted before 2026-12-15 18:00 UTC as "period-start lag")
+        "control_lag_p50_s": float(np.percentile(np.concatenate(ctl), 50)),
+        "control_lag_p99_s": float(np.percentile(np.concatenate(ctl), 99)),
         "worst_agent": worst[0],
         "overruns": over,
         "periods": n,
@@ -297,7 +309,8 @@ def _real_time(logs: Path, scn, mission, t0: float | None) -> dict:
     }
     print(
         f"  real time: {'kept' if kept else 'NOT kept'} (period start lag p50 {r['lag_p50_s']:.3f} s, p99 {r['lag_p99_s']:.3f} s, "
-        f"max {r['lag_max_s']:.3f} s on {worst[0]}; {over} overruns in {n} agent-periods; kept = p99 < T and ≤ 1 % overruns)"
+        f"max {r['lag_max_s']:.3f} s on {worst[0]}; {over} overruns in {n} agent-periods; kept = p99 < T and ≤ 1 % overruns; "
+        f"control evaluation against the schedule p50 {r['control_lag_p50_s']:.3f} s, p99 {r['control_lag_p99_s']:.3f} s)"
     )
     return r
 

@@ -214,6 +214,8 @@ class AgentLog:
     max_age: np.ndarray  # largest age of a neighbour state that entered the law this period (s)
     ctl_time: np.ndarray
     wall: np.ndarray  # wall/bus clock at the control evaluation
+    #: free-running: clock at the period's start (before the inbox and the gather wait; 0 where not run)
+    start: np.ndarray = field(default_factory=lambda: np.zeros(0))
     max_attitude_step: np.ndarray = field(default_factory=lambda: np.zeros(2))
     #: the simulator's true state (SITL's SIM_STATE; NaN without one) next to the reported one above
     sim_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -236,6 +238,7 @@ class AgentLog:
             max_age=np.full(K, np.nan),
             ctl_time=np.zeros(K),
             wall=np.zeros(K),
+            start=np.zeros(K),
             sim_pos=np.full(n3, np.nan),
             sim_vel=np.full(n3, np.nan),
             sim_euler=np.full(n3, np.nan),
@@ -1013,7 +1016,9 @@ class Agent:
             now = self.clock()
             if now < ref:
                 time.sleep(ref - now)
+                now = self.clock()
             self._note_lag(k, now - ref)
+            self.log.start[k] = now
             self.process()
             self.begin_period(k)
             deadline = ref + o.gather_s
@@ -1142,6 +1147,7 @@ class Agent:
             max_age=L.max_age,
             ctl_time=L.ctl_time,
             wall=L.wall,
+            start=L.start,
             max_attitude_step=L.max_attitude_step,
             k_done=np.array(self.k + 1),
             **self._target_arrays(),
