@@ -68,6 +68,7 @@ def agent_cmd(
     camera: str | None = typer.Option(None, help="camera source: device index, file, RTSP URL or GStreamer pipeline"),
     detector: str | None = typer.Option(None, help="fused recon: camera_model | yolo (default: the scenario's)"),
     yolo_model: str | None = typer.Option(None, help="fused recon: YOLO ONNX model (default: the shipped int8 one)"),
+    yolo_threads: int = typer.Option(1, help="fused recon: onnxruntime intra-op threads, no spinning (0: its default)"),
     target_loss: float = typer.Option(0.0, help="fault injection: share of received TARGET messages dropped"),
     vehicle_kernel: str = typer.Option(
         "numba",
@@ -109,6 +110,7 @@ def agent_cmd(
         camera=camera,
         detector=detector,
         yolo_model=yolo_model,
+        yolo_threads=yolo_threads or None,
         recon_thread=True,
         target_loss=target_loss,
         hold_after_s=hold_after,

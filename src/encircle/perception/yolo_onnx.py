@@ -297,9 +297,15 @@ class YoloOnnxDetector(DetectorBase):
                 )
             so = ort.SessionOptions()
             so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+            so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
             if threads is not None:
                 so.intra_op_num_threads = int(threads)
                 so.inter_op_num_threads = 1
+                # no busy-waiting worker threads between the operators: on a machine whose cores the other
+                # agents need, a spinning pool burns the CPU it saves (measured: 2 threads, 63 ms of CPU per
+                # 416 px frame against 32 ms with 1 thread, for no faster a frame beside other processes)
+                so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+                so.add_session_config_entry("session.inter_op.allow_spinning", "0")
             try:
                 session = ort.InferenceSession(str(path), sess_options=so, providers=list(providers))
             except Exception as exc:  # onnxruntime raises its own exception types (InvalidProtobuf, Fail, ...)

@@ -149,6 +149,7 @@ class AgentOptions:
     camera: str | None = None  # camera source: device index, file, RTSP URL or GStreamer pipeline
     detector: str | None = None  # fused recon: camera_model | yolo (default: the scenario's perception.detector)
     yolo_model: str | None = None
+    yolo_threads: int | None = 1  # fused recon: onnxruntime intra-op threads (no spinning); None: its default
     recon_thread: bool = False  # fused recon: perception in its own thread (processes); False: inline each period
     target_lost_s: float = 1.0  # fused: no estimate of the own target this long -> lost (hold at the last estimate)
     target_loss: float = 0.0  # fault injection: share of received TARGET messages dropped (seeded per agent)
@@ -653,7 +654,9 @@ class Agent:
         else:
             raise ValueError(f"frame source {o.frames!r}: synthetic | video | camera")
         self.frames = source
-        self.recon = ReconPerception(scn, i, source, self._publish_estimate, self.clock, rng, detector, o.yolo_model)
+        self.recon = ReconPerception(
+            scn, i, source, self._publish_estimate, self.clock, rng, detector, o.yolo_model, yolo_threads=o.yolo_threads
+        )
         self._worker: ReconWorker | None = None
 
     def _recon_pose(self, ts: float, fix) -> None:

@@ -268,6 +268,12 @@ def _spawn(args: list[str], log: Path) -> subprocess.Popen:
     launcher dies (``encircle.procs``); ``ENCIRCLE_LAUNCHER_PID`` lets it watch the launcher too."""
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
+    # one BLAS / OpenMP thread per agent: the processes share the machine's cores, and a BLAS pool that
+    # spins between calls takes from the other agents what it saves (a 640 x 480 renderer's ray rotation:
+    # 45 ms of CPU, 180 ms of wall time per frame with OpenBLAS's pool at a load of 5, 3.7 ms with one
+    # thread; the same numbers)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
     env["ENCIRCLE_LAUNCHER_PID"] = str(os.getpid())
     f = open(log, "wb")
     try:

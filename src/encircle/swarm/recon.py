@@ -134,7 +134,9 @@ class ReconPerception:
     """Frame source → detector → localization → own tracker → TARGET messages (module docstring).
 
     ``publish(msg)`` sends one message; ``source_id`` is the agent's wire id; ``detector``:
-    ``"camera_model"`` (needs frames with a ``view``: the synthetic source) or ``"yolo"``."""
+    ``"camera_model"`` (needs frames with a ``view``: the synthetic source) or ``"yolo"``;
+    ``yolo_threads``: onnxruntime's intra-op threads, without spinning (``None``: its default, one per core,
+    spinning) — one, by default, on an onboard computer whose other cores fly the vehicle."""
 
     def __init__(
         self,
@@ -146,6 +148,7 @@ class ReconPerception:
         rng: np.random.Generator,
         detector: str | None = None,
         yolo_model: str | None = None,
+        yolo_threads: int | None = 1,
     ):
         if scn.perception is None:
             raise ValueError("reconnaissance agent: the scenario has no perception section")
@@ -162,7 +165,9 @@ class ReconPerception:
             from encircle.perception.yolo_onnx import YoloOnnxDetector, default_model_path
 
             self.detector = YoloOnnxDetector(
-                yolo_model or cfg.yolo.model or str(default_model_path()), conf_thres=cfg.yolo.conf_threshold
+                yolo_model or cfg.yolo.model or str(default_model_path()),
+                conf_thres=cfg.yolo.conf_threshold,
+                threads=yolo_threads,
             )
         else:
             raise ValueError(f"detector {self.kind!r}: camera_model | yolo")

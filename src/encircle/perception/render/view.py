@@ -66,15 +66,33 @@ class View:
         return self.cam_to_px(np.array(out))
 
     def pixel_rays(self, width: int, height: int, step: int = 1) -> np.ndarray:
-        """World-frame ray directions for the pixel grid ``(h, w, 3)`` (float64)."""
+        """World-frame ray directions for the pixel grid ``(h, w, 3)`` (float64). The camera-frame rays
+        depend on the intrinsics only: they are computed once per camera (:func:`_camera_rays`) and turned
+        by this view's rotation (the same numbers as computing them every frame)."""
+        rc, shape = _camera_rays(self.intr, int(width), int(height), int(step))
+        rw = rc @ self.R_wc.T
+        return rw.reshape(shape)
+
+
+_RAYS: dict[tuple, tuple[np.ndarray, tuple[int, int, int]]] = {}
+
+
+def _camera_rays(intr: CameraIntrinsics, width: int, height: int, step: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """Camera-frame rays ``(h·w, 3)`` of the pixel grid (undistorted, z = 1), cached per intrinsics and grid."""
+    key = (intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height, tuple(intr.dist), width, height, step)
+    hit = _RAYS.get(key)
+    if hit is None:
         us = np.arange(0, width, step, dtype=float) + 0.5 * step - 0.5
         vs = np.arange(0, height, step, dtype=float) + 0.5 * step - 0.5
         uu, vv = np.meshgrid(us, vs)
         px = np.stack([uu.ravel(), vv.ravel()], axis=1)
-        xy = undistort_pixels(px, self.intr)
+        xy = undistort_pixels(px, intr)
         rc = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
-        rw = rc @ self.R_wc.T
-        return rw.reshape(len(vs), len(us), 3)
+        rc.setflags(write=False)
+        if len(_RAYS) >= 8:
+            _RAYS.pop(next(iter(_RAYS)))
+        hit = _RAYS[key] = (rc, (len(vs), len(us), 3))
+    return hit
 
 
 def visible_ground_points(
