@@ -151,7 +151,8 @@ class AgentOptions:
     yolo_model: str | None = None
     yolo_threads: int | None = 1  # fused recon: onnxruntime intra-op threads (no spinning); None: its default
     recon_thread: bool = False  # fused recon: perception in its own thread (processes); False: inline each period
-    target_lost_s: float = 1.0  # fused: no estimate of the own target this long -> lost (hold at the last estimate)
+    target_lost_s: float = 1.0  # fused: no estimate of the own target *received* this long -> lost (hold at the last one)
+    target_latency_s: float | None = None  # fused: longest capture->reception latency used (None: swarm/recon.py latency_allowance)
     target_loss: float = 0.0  # fault injection: share of received TARGET messages dropped (seeded per agent)
     status_period_s: float = 1.0
     status_expiry_s: int = 10
@@ -590,16 +591,18 @@ class Agent:
         """``targets="fused"``: the agent's own mission whose target trajectories are the fused estimates;
         the true trajectories go, guarded, to the synthetic frame source's world (``self._truth``)."""
         from encircle.perception.frames import guard_truth
-        from encircle.perception.fusion import FusionConfig, TrackFuser
-        from encircle.swarm.recon import EstimatedTrajectory, target_cues
+        from encircle.perception.fusion import TrackFuser
+        from encircle.swarm.recon import EstimatedTrajectory, ReceptionWatch, latency_allowance, target_cues
 
         m = build_mission(scn)  # never the shared one: its trajectories are the truth
         self._truth = guard_truth(m.targets, owner=f"agent {self.i}")
         psd = scn.perception.filter.accel_psd if scn.perception is not None and scn.perception.filter.model == "cv" else 0.05
         cues = target_cues(scn)
-        fuser = self.fuser = TrackFuser(FusionConfig(accel_psd=psd, lost_after_s=self.opt.target_lost_s), cues=cues)
+        lat = latency_allowance(scn, self.opt.target_latency_s)
+        fuser = self.fuser = TrackFuser(ReceptionWatch.fusion_config(self.opt.target_lost_s, lat, accel_psd=psd), cues=cues)
+        self.watch = ReceptionWatch(fuser, self.opt.target_lost_s, lat)
         hcfg = scn.perception.heading if scn.perception is not None else None
-        m.targets = [EstimatedTrajectory(fuser, j, cues[j], lambda: self.t0, hcfg) for j in range(len(cues))]
+        m.targets = [EstimatedTrajectory(fuser, j, cues[j], lambda: self.t0, hcfg, self.watch) for j in range(len(cues))]
         self._own_est: deque = deque()
         self._target_drop = np.random.default_rng([scn.seed, 31337, self.i]) if self.opt.target_loss > 0 else None
         self.targets_dropped = 0
@@ -719,7 +722,7 @@ class Agent:
 
         assert self.fuser is not None
         x = np.array([msg.p_ned[0], msg.p_ned[1], msg.v_ned[0], msg.v_ned[1]], float)
-        self.fuser.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
+        self.watch.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
 
     def _own_target(self) -> int:
         """The scenario target this agent serves: its group's (hunters; a LOCK overrides) or the one its

@@ -399,10 +399,12 @@ class GroundStation:
     def _init_tracks(self, lost_after_s: float) -> None:
         """The ground station's own fusion of the reconnaissance estimates (no truth: the same
         :class:`~encircle.perception.fusion.TrackFuser` as the agents) and per-recon link figures."""
-        from encircle.perception.fusion import FusionConfig, TrackFuser
-        from encircle.swarm.recon import target_cues
+        from encircle.perception.fusion import TrackFuser
+        from encircle.swarm.recon import ReceptionWatch, latency_allowance, target_cues
 
-        self.fuser = TrackFuser(FusionConfig(lost_after_s=lost_after_s), cues=target_cues(self.scn))
+        lat = latency_allowance(self.scn)
+        self.fuser = TrackFuser(ReceptionWatch.fusion_config(lost_after_s, lat), cues=target_cues(self.scn))
+        self.watch = ReceptionWatch(self.fuser, lost_after_s, lat)
         self.track_status: dict[int, str] = {}
         self.echo_events = False  # print target/agent events on the terminal (encircle ground)
         self._last_print = -math.inf
@@ -418,7 +420,7 @@ class GroundStation:
         from encircle.perception.fusion import SourceEstimate
 
         x = np.array([msg.p_ned[0], msg.p_ned[1], msg.v_ned[0], msg.v_ned[1]], float)
-        self.fuser.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
+        self.watch.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
         r = self.recon_rx.setdefault(msg.source_id, {"times": deque(maxlen=400), "lat": deque(maxlen=400), "n": 0})
         if not r["times"] or msg.timestamp > r["times"][-1]:
             r["times"].append(msg.timestamp)  # one capture time per processed frame
@@ -428,7 +430,7 @@ class GroundStation:
     def _track_status(self, now: float) -> None:
         """Flag a designated target lost (no estimate for ``lost_after_s``) or back, once each."""
         for j in range(len(self.m.targets)):
-            st = self.fuser.target_state(j, now)[3]
+            st = self.watch.target_state(j, now)[3]
             old = self.track_status.get(j, "none")
             if st != old:
                 self.track_status[j] = st
@@ -464,7 +466,7 @@ class GroundStation:
                 {
                     "track": e.track,
                     "target": None if e.label is None else self.m.target_ids[e.label],
-                    "status": "lost" if e.lost else "tracking",
+                    "status": "lost" if e.lost or now - self.watch.rx.get(e.track, -math.inf) > self.watch.lost_s else "tracking",
                     "age_s": round(e.age_s, 3),
                     "n": round(float(e.x[0]), 3),
                     "e": round(float(e.x[1]), 3),

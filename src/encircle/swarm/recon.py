@@ -51,15 +51,87 @@ def vehicle_class(size_lwh) -> int:
     return 0 if L < 6.0 else (1 if L < 9.5 else 2)
 
 
+class ReceptionWatch:
+    """Loss by *silence*, prediction by *time of validity*: a designated target is lost when no estimate
+    of its track has been received for ``lost_s`` (whatever the estimates' capture times), while each
+    estimate is predicted from its capture time to the law's time; the fuser's own ``lost_after_s``
+    (a limit on the capture-time age) is set to ``lost_s + latency_s``, the longest capture→reception
+    latency the sources are expected to have. So a detector 1–2 s behind (YOLO on a loaded onboard
+    computer) still feeds the law, predicted over its latency, and a source that falls silent (killed) is
+    flagged ``lost_s`` after its last message arrived (docs/design.md §7). :meth:`fusion_config` makes the
+    fuser's configuration."""
+
+    def __init__(self, fuser: TrackFuser, lost_s: float, latency_s: float):
+        self.fuser, self.lost_s, self.latency_s = fuser, float(lost_s), float(latency_s)
+        if abs(fuser.cfg.lost_after_s - (self.lost_s + self.latency_s)) > 1e-9:
+            raise ValueError("the fuser's lost_after_s must be lost_s + latency_s (ReceptionWatch.fusion_config)")
+        self.rx: dict[int, float] = {}  # fused track id -> clock time of its newest reception
+
+    @staticmethod
+    def fusion_config(lost_s: float, latency_s: float, **kw):
+        """A :class:`~encircle.perception.fusion.FusionConfig` whose capture-time limit is ``lost_s + latency_s``."""
+        from encircle.perception.fusion import FusionConfig
+
+        return FusionConfig(lost_after_s=float(lost_s) + float(latency_s), **kw)
+
+    def add(self, e) -> int:
+        """``fuser.add(e)`` (a :class:`~encircle.perception.fusion.SourceEstimate`), noting when it arrived."""
+        tid = self.fuser.add(e)
+        t = e.t_received if math.isfinite(e.t_received) else e.t
+        if t > self.rx.get(tid, -math.inf):
+            self.rx[tid] = t
+        return tid
+
+    def _track(self, label: int):
+        return next(((tid, tr) for tid, tr in self.fuser.tracks.items() if tr.label == label), (None, None))
+
+    def target_state(self, label: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        """:meth:`TrackFuser.target_state` with the silence rule: ``tracking`` only while an estimate of
+        the track arrived within ``lost_s`` of t; else ``lost`` (the last estimate, at rest)."""
+        p, v, a, status = self.fuser.target_state(label, t)
+        if status != "tracking":
+            return p, v, a, status
+        tid, tr = self._track(label)
+        if tid is not None and t - self.rx.get(tid, -math.inf) > self.lost_s:
+            z3 = np.zeros(3)
+            return np.array([tr.last_x[0], tr.last_x[1], 0.0]), z3, z3.copy(), "lost"
+        return p, v, a, status
+
+
+#: capture→reception latency allowed for: camera-model detection (p99 0.10–0.13 s measured as processes)
+CAMERA_MODEL_LATENCY_S = 0.5
+#: ... and where a reconnaissance agent runs YOLO on its rendered frames (p99 2.3–2.6 s on the shared 2-core
+#: machine, 2026-12-15; a frame waits for the detector's previous one, newest wins)
+YOLO_LATENCY_S = 3.0
+
+
+def latency_allowance(scn: Scenario, given: float | None = None) -> float:
+    """The longest capture→reception latency the receivers allow for (``ReceptionWatch``): ``given``, else
+    :data:`YOLO_LATENCY_S` when the scenario has a reconnaissance agent on the YOLO path, else
+    :data:`CAMERA_MODEL_LATENCY_S`."""
+    if given is not None:
+        return float(given)
+    p = scn.perception
+    yolo = p is not None and p.detector == "yolo" and (p.yolo.sources is None or len(p.yolo.sources) > 0)
+    return YOLO_LATENCY_S if yolo else CAMERA_MODEL_LATENCY_S
+
+
 class EstimatedTrajectory(Trajectory):
     """A target as the agent knows it: the fused estimate of the track designated ``label``
     (:meth:`TrackFuser.target_state`), at mission time t (clock time ``t0 + t``). Before anything is
     known: the cue (the designated start position), at rest, status ``none``."""
 
     def __init__(
-        self, fuser: TrackFuser, label: int, cue, clock_t0: Callable[[], float | None], heading: HeadingConfig | None = None
+        self,
+        fuser: TrackFuser,
+        label: int,
+        cue,
+        clock_t0: Callable[[], float | None],
+        heading: HeadingConfig | None = None,
+        watch: ReceptionWatch | None = None,
     ):
         self.fuser, self.label, self._t0 = fuser, int(label), clock_t0
+        self.watch = watch
         self.cue = np.array([cue[0], cue[1], 0.0], float)
         self.initial_heading = 0.0
         self.status = "none"
@@ -80,13 +152,14 @@ class EstimatedTrajectory(Trajectory):
         if not self.active:
             return float(he.psi), 0.0
         f = self.fuser.for_label(self.label, (self._t0() or 0.0) + t)
-        if f is None or f.lost:
+        if f is None or f.lost or self.status == "lost":
             return he.update(t, None, None)
         return he.update(t, f.x[2:4], f.P[2:4, 2:4])
 
     def state(self, t: float):
         t0 = self._t0()
-        p, v, a, status = self.fuser.target_state(self.label, (t0 or 0.0) + t)
+        src = self.watch if self.watch is not None else self.fuser
+        p, v, a, status = src.target_state(self.label, (t0 or 0.0) + t)
         self.status = status
         if status == "none":
             return self.cue.copy(), np.zeros(3), np.zeros(3)
