@@ -108,6 +108,7 @@ from encircle.geodesy import DEFAULT_ORIGIN, GeodeticOrigin
 from encircle.sim.law_setup import BASELINE_FORMATION_METHODS, build_control_law
 from encircle.sim.mission import Mission, build_mission, formation_offsets
 from encircle.sim.slots import SlotBook
+from encircle.swarm.recon_timing import latency_allowance
 
 if TYPE_CHECKING:
     from encircle.perception.fusion import TrackFuser
@@ -321,7 +322,9 @@ class Agent:
             max_range_m=max(2 * o.geofence_radius_m, 1000.0),
             max_age_s={
                 MsgType.STATE: o.max_state_age_s,
-                MsgType.TARGET: o.max_state_age_s,
+                # an estimate is valid at its frame's capture time: it may arrive as late as the detector's
+                # latency (YOLO: 1-4 s on a loaded machine) and still be predicted to now (ReceptionWatch)
+                MsgType.TARGET: max(o.max_state_age_s, o.target_lost_s + latency_allowance(self.scn, o.target_latency_s)),
                 MsgType.STATUS: 2.0,
                 MsgType.COMMAND: 10.0,
                 MsgType.ACK: 10.0,
@@ -660,6 +663,8 @@ class Agent:
         self.recon = ReconPerception(
             scn, i, source, self._publish_estimate, self.clock, rng, detector, o.yolo_model, yolo_threads=o.yolo_threads
         )
+        if o.recon_thread:  # a process: the detector's first run before the agent reports ready
+            self.recon.warm_up()
         self._worker: ReconWorker | None = None
 
     def _recon_pose(self, ts: float, fix) -> None:

@@ -58,6 +58,7 @@ from encircle.config.scenario import Scenario
 from encircle.geodesy import GeodeticOrigin
 from encircle.sim.mission import Mission, build_mission
 from encircle.swarm.agent import DEFAULT_ORIGIN, GS_HEARTBEAT_ID
+from encircle.swarm.recon_timing import latency_allowance
 
 
 @dataclass
@@ -172,7 +173,13 @@ class GroundStation:
             swarm,
             max_speed_mps=1.5 * scn.vehicle.max_speed_mps,
             origin=self._o,
-            max_age_s={MsgType.STATE: 1.0, MsgType.TARGET: 1.0, MsgType.STATUS: 3600.0, MsgType.ACK: 10.0, MsgType.COMMAND: 10.0},
+            max_age_s={
+                MsgType.STATE: 1.0,
+                MsgType.TARGET: max(1.0, lost_after_s + latency_allowance(scn)),  # valid at capture time (agent.py)
+                MsgType.STATUS: 3600.0,
+                MsgType.ACK: 10.0,
+                MsgType.COMMAND: 10.0,
+            },
             clock=self.clock,
             max_seq_rate_hz={
                 MsgType.STATE: max(100.0, 4.0 / scn.control.period_s),
@@ -466,7 +473,9 @@ class GroundStation:
                 {
                     "track": e.track,
                     "target": None if e.label is None else self.m.target_ids[e.label],
-                    "status": "lost" if e.lost or now - self.watch.rx.get(e.track, -math.inf) > self.watch.lost_s else "tracking",
+                    "status": "lost"
+                    if e.lost or now - self.watch.rx.get(e.track, -math.inf) > self.watch.silence_s(e.track)
+                    else "tracking",
                     "age_s": round(e.age_s, 3),
                     "n": round(float(e.x[0]), 3),
                     "e": round(float(e.x[1]), 3),

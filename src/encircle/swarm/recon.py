@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -41,6 +42,7 @@ from encircle.perception.settings import HeadingConfig
 from encircle.perception.target_filter import Measurement, TargetTracker
 from encircle.sim.mission import target_cues  # noqa: F401  (re-exported: the agents' cues)
 from encircle.sim.targets import Trajectory
+from encircle.swarm.recon_timing import CAMERA_MODEL_LATENCY_S, YOLO_LATENCY_S, latency_allowance  # noqa: F401
 
 CLASS_NAMES = ("car", "truck", "bus")
 
@@ -58,14 +60,25 @@ class ReceptionWatch:
     (a limit on the capture-time age) is set to ``lost_s + latency_s``, the longest capture→reception
     latency the sources are expected to have. So a detector 1–2 s behind (YOLO on a loaded onboard
     computer) still feeds the law, predicted over its latency, and a source that falls silent (killed) is
-    flagged ``lost_s`` after its last message arrived (docs/design.md §7). :meth:`fusion_config` makes the
-    fuser's configuration."""
+    flagged ``lost_s`` after its last message arrived (docs/design.md §7). The silence allowed grows with
+    the track's own pace: ``max(lost_s, k · median interval between its last receptions)`` (``k`` = 3, at
+    most ``lost_s + latency_s``), so a track fed by one slow detector (0.4–1 Hz) is not lost between two of
+    its frames while one fed at 20 Hz is flagged ``lost_s`` after its source went quiet.
+    :meth:`fusion_config` makes the fuser's configuration."""
 
-    def __init__(self, fuser: TrackFuser, lost_s: float, latency_s: float):
-        self.fuser, self.lost_s, self.latency_s = fuser, float(lost_s), float(latency_s)
+    def __init__(self, fuser: TrackFuser, lost_s: float, latency_s: float, k: float = 3.0):
+        self.fuser, self.lost_s, self.latency_s, self.k = fuser, float(lost_s), float(latency_s), float(k)
         if abs(fuser.cfg.lost_after_s - (self.lost_s + self.latency_s)) > 1e-9:
             raise ValueError("the fuser's lost_after_s must be lost_s + latency_s (ReceptionWatch.fusion_config)")
         self.rx: dict[int, float] = {}  # fused track id -> clock time of its newest reception
+        self._dt: dict[int, deque] = {}  # fused track id -> its last intervals between receptions
+
+    def silence_s(self, tid: int) -> float:
+        """How long track ``tid`` may be silent before it is lost (class docstring)."""
+        d = self._dt.get(tid)
+        if not d:
+            return self.lost_s
+        return min(max(self.lost_s, self.k * float(np.median(d))), self.lost_s + self.latency_s)
 
     @staticmethod
     def fusion_config(lost_s: float, latency_s: float, **kw):
@@ -78,7 +91,10 @@ class ReceptionWatch:
         """``fuser.add(e)`` (a :class:`~encircle.perception.fusion.SourceEstimate`), noting when it arrived."""
         tid = self.fuser.add(e)
         t = e.t_received if math.isfinite(e.t_received) else e.t
-        if t > self.rx.get(tid, -math.inf):
+        last = self.rx.get(tid)
+        if last is None or t > last:
+            if last is not None and t - last > 1e-3:  # one frame's estimates arrive together: one interval
+                self._dt.setdefault(tid, deque(maxlen=8)).append(t - last)
             self.rx[tid] = t
         return tid
 
@@ -92,30 +108,18 @@ class ReceptionWatch:
         if status != "tracking":
             return p, v, a, status
         tid, tr = self._track(label)
-        if tid is not None and t - self.rx.get(tid, -math.inf) > self.lost_s:
+        if tid is not None and t - self.rx.get(tid, -math.inf) > self.silence_s(tid):
             z3 = np.zeros(3)
             return np.array([tr.last_x[0], tr.last_x[1], 0.0]), z3, z3.copy(), "lost"
         return p, v, a, status
 
 
-#: capture→reception latency allowed for: camera-model detection (p99 0.10–0.13 s measured as processes)
-CAMERA_MODEL_LATENCY_S = 0.5
-#: ... and where a reconnaissance agent runs YOLO on its rendered frames (p99 2.3–2.6 s on the shared 2-core
-#: machine, 2026-12-15; a frame waits for the detector's previous one, newest wins)
-YOLO_LATENCY_S = 3.0
-
-
-def latency_allowance(scn: Scenario, given: float | None = None) -> float:
-    """The longest capture→reception latency the receivers allow for (``ReceptionWatch``): ``given``, else
-    :data:`YOLO_LATENCY_S` when the scenario has a reconnaissance agent on the YOLO path, else
-    :data:`CAMERA_MODEL_LATENCY_S`."""
-    if given is not None:
-        return float(given)
-    p = scn.perception
-    yolo = p is not None and p.detector == "yolo" and (p.yolo.sources is None or len(p.yolo.sources) > 0)
-    return YOLO_LATENCY_S if yolo else CAMERA_MODEL_LATENCY_S
-
-
+#: accepted detections before a reconnaissance agent publishes a track (``ReconPerception.publish_min_updates``)
+PUBLISH_MIN_UPDATES = 3
+#: a reconnaissance agent on the YOLO path drops its own track after this long without a detection (the
+#: scenario's ``perception.filter.loss_timeout_s``, 2 s, is 1-3 frames at the 0.5-1 Hz YOLO reaches on the
+#: shared machine: every missed frame restarted the track under a new id, which the receivers must re-associate)
+YOLO_TRACK_TIMEOUT_S = 6.0
 class EstimatedTrajectory(Trajectory):
     """A target as the agent knows it: the fused estimate of the track designated ``label``
     (:meth:`TrackFuser.target_state`), at mission time t (clock time ``t0 + t``). Before anything is
@@ -244,16 +248,32 @@ class ReconPerception:
             )
         else:
             raise ValueError(f"detector {self.kind!r}: camera_model | yolo")
-        self.tracker = TargetTracker(cfg.filter.model_copy(update={"auto_id_start": 0}))
+        fcfg = {"auto_id_start": 0}
+        if self.kind == "yolo":  # a frame every 1-2 s: the own tracks must outlive a few missed frames
+            fcfg["loss_timeout_s"] = max(cfg.filter.loss_timeout_s, YOLO_TRACK_TIMEOUT_S)
+        self.tracker = TargetTracker(cfg.filter.model_copy(update=fcfg))
         heights: dict[int, list[float]] = {}
         for t in scn.targets:
             heights.setdefault(vehicle_class(t.size_m), []).append(float(t.size_m[2]))
         self.class_height = {c: float(np.mean(h)) for c, h in heights.items()}
         self.stats = ReconStats()
+        #: a track is published from its n-th accepted detection on: a track of one detection (a car at
+        #: the image edge) has no velocity yet (σ_v = the filter's 5 m/s), and with two its velocity is
+        #: the difference of two detections that may be of two cars (measured: r1's one-detection track
+        #: of V2 took a V1 detection 15 m away 1.5 s later, v = 9.9 m/s with σ_v 0.25, and became the
+        #: receivers' V2 while r2's YOLO was slow)
+        self.publish_min_updates = PUBLISH_MIN_UPDATES
         self.seq = 0
         self.raw: list[tuple[float, float, float]] = []  # (t_capture, n, e) of every localized detection
         self.published: list[tuple] = []  # (t, track, n, e, v_n, v_e, sigma_n, sigma_e)
         self.errors: dict[int, int] = {}
+
+    def warm_up(self) -> None:
+        """YOLO: one inference on a blank frame of the camera's size, so that the mission's first frame does
+        not also pay for onnxruntime's first run (allocations, kernel selection: ~1 s measured)."""
+        if self.kind == "yolo":
+            intr = self.source.intrinsics
+            self.detector.detect(np.full((intr.height, intr.width, 3), 114, np.uint8))
 
     # ------------------------------------------------------------------------------------------ one frame
 
@@ -285,6 +305,8 @@ class ReconPerception:
         out = []
         for tid, e in self.tracker.estimates(t).items():
             if e.last_update_t < t - 1e-9:  # not seen in this frame: say nothing (the receivers' age grows)
+                continue
+            if e.n_updates < self.publish_min_updates:  # a track of one or two detections: not yet an estimate
                 continue
             k_tr = int(tid)  # type: ignore[call-overload]  # the tracker's automatic ids are ints
             P = np.asarray(e.covariance)[:4, :4]
