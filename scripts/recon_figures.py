@@ -248,7 +248,9 @@ def _cpu_budget(sw: dict, mission, recon: dict) -> dict:
     b = sw.get("broker_cpu")
     if b and b.get("cpu_per_sim_s") is not None:
         kinds["broker (mosquitto)"] = [b["cpu_per_sim_s"]]
-    rows = {k: {"n": len(v), "mean": float(np.mean(v)), "max": float(np.max(v)), "sum": float(np.sum(v))} for k, v in kinds.items()}
+    rows = {
+        k: {"n": len(v), "mean": float(np.mean(v)), "max": float(np.max(v)), "sum": float(np.sum(v))} for k, v in kinds.items()
+    }
     total = sum(r["sum"] for r in rows.values())
     print(f"  CPU budget (CPU s per simulated s; {os.cpu_count()} cores available):")
     for k, r in rows.items():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from encircle.comms.broker import INSTALL_HINT, MosquittoNotFound, find_mosquitto
@@ -46,6 +47,14 @@ def test_processes_run_fused_without_reading_the_truth(tmp_path):
             assert s["recon"]["published"] > 0 and s["recon"]["source"] == "synthetic", s["recon"]
         else:
             assert s["fusion"]["received"] > 0, (name, s["fusion"])
+        # every process measured its own CPU over the mission (the load-independent budget of recon_figures.py)
+        c = s["cpu"]
+        assert c["cpu_s"] > 0 and 0 < c["cpu_per_sim_s"] < 4 and c["sim_s"] > 3.0 and c["threads_cpu_s"]["main"] > 0, c
+        with np.load(logs / f"agent-{i}.npz") as z:  # the clock at each period's start (the real-time criterion)
+            st = z["start"][: int(z["k_done"])]
+            assert (st > 0).all() and (np.diff(st) > 0).all()
     g = json.loads((out / "swarm" / "ground.json").read_text()) if (out / "swarm" / "ground.json").exists() else {}
+    assert not g or g["cpu"]["cpu_s"] > 0
+    assert m["swarm"]["broker_cpu"] is not None and m["swarm"]["broker_cpu"]["cpu_s"] >= 0
     assert not g or {r["agent"] for r in g.get("recon", [])} == {"r1", "r2", "r3"}
     assert "localization" in m and set(m["localization"]) == {"V1", "V2", "V3"}

@@ -249,3 +249,79 @@ def test_commands_are_retried_until_acked(tmp_path):
     assert p.done_at is not None and set(p.acks) == set(range(5))
     cmds = [e for a in run.agents for e in a.events if e["event"] == "command"]
     assert len(cmds) == 5  # each agent ran it once, however often it was sent
+
+
+# ------------------------------------------------------------------------------------------ slow estimates
+
+
+def _est(t_capture: float, t_recv: float, n: float, v: float = 1.0, source: int = 0):
+    from encircle.perception.fusion import SourceEstimate
+
+    P = np.diag([0.04, 0.04, 0.01, 0.01])
+    return SourceEstimate(source, 7, t_capture, np.array([n, 15.0, v, 0.0]), P, t_recv)
+
+
+def _watch(latency_s: float):
+    from encircle.perception.fusion import TrackFuser
+    from encircle.swarm.recon import ReceptionWatch
+
+    f = TrackFuser(ReceptionWatch.fusion_config(1.0, latency_s), cues=np.array([[0.0, 15.0]]))
+    return ReceptionWatch(f, 1.0, latency_s)
+
+
+def test_slow_estimates_are_predicted_from_their_capture_time_not_lost_on_arrival():
+    """A detector 1.5 s behind, one frame every 2 s (YOLO on a loaded onboard computer): between two frames
+    the target is still tracked, predicted from the frame's capture time; with the capture-age rule alone
+    (the fuser's 1 s) it was lost on arrival."""
+    w = _watch(3.0)
+    for k in range(4):
+        tc = 2.0 * k
+        w.add(_est(tc, tc + 1.5, n=1.0 * tc))  # the car moves at 1 m/s along n
+        p, v, _, status = w.target_state(0, tc + 1.5 + 0.9)  # 0.9 s after the arrival, 2.4 s after the capture
+        assert status == "tracking", (k, status)
+        assert p[0] == pytest.approx(tc + 2.4, abs=0.05) and v[0] == pytest.approx(1.0, abs=1e-6)
+    # no frame any more (the last captured at 6 s, arrived at 7.5 s; silence allowed 3 x 2 s, at most 4 s):
+    # lost once the newest frame is older than 1 s + 3 s of latency allowance
+    assert w.target_state(0, 9.9)[3] == "tracking"
+    assert w.target_state(0, 10.1)[3] == "lost"
+    old = _watch(0.0)  # the capture-age rule alone: an estimate 1.5 s old is lost when it arrives
+    old.add(_est(0.0, 1.5, n=0.0))
+    assert old.target_state(0, 1.5)[3] == "lost"
+
+
+def test_a_fast_source_that_falls_silent_is_lost_after_one_second():
+    """20 Hz estimates that stop (a killed reconnaissance agent): lost 1 s after the last one arrived."""
+    w = _watch(0.5)
+    for k in range(40):
+        t = 0.05 * k
+        w.add(_est(t, t + 0.03, n=t))
+    t_last = 0.05 * 39 + 0.03
+    assert w.target_state(0, t_last + 0.95)[3] == "tracking"
+    assert w.target_state(0, t_last + 1.05)[3] == "lost"
+
+
+def test_validators_take_estimates_as_late_as_the_latency_allowance():
+    """An agent of a YOLO scenario accepts a TARGET message 2.5 s after its capture time (it is predicted);
+    one of a camera-model scenario rejects it as stale (allowance 0.5 s: 1.5 s)."""
+    from encircle.comms.messages import TargetEstimateMessage, encode
+    from encircle.comms.topics import target_topic
+    from encircle.comms.transport import InProcessBus
+    from encircle.swarm.agent import Agent
+    from encircle.swarm.recon_timing import latency_allowance
+
+    clock = [1.7e9]
+    for over, ok in (({"perception.detector": "yolo", "perception.yolo.sources": ["r2"]}, True), ({}, False)):
+        scn = load_scenario("paper-localize-track", {"duration_s": 2.0, **over})
+        assert latency_allowance(scn) == (3.0 if ok else 0.5)
+        a = Agent(scn, 3, InProcessBus(lambda: clock[0]).endpoint("h1"), AgentOptions(targets="fused"))
+        msg = TargetEstimateMessage(
+            1,
+            0,
+            1,
+            clock[0] - 2.5,
+            (1.0, 15.0, 0.0),
+            (1.0, 0.0, 0.0),
+            (0.04,) + (0.0,) * 3 + (0.04,) + (0.0,) * 2 + (0.01, 0.0, 0.01),
+        )
+        res = a.validator.validate(target_topic("encircle", 1), encode(msg))
+        assert res.ok is ok, (over, res.reason)

@@ -153,7 +153,9 @@ class AgentOptions:
     yolo_threads: int | None = 1  # fused recon: onnxruntime intra-op threads (no spinning); None: its default
     recon_thread: bool = False  # fused recon: perception in its own thread (processes); False: inline each period
     target_lost_s: float = 1.0  # fused: no estimate of the own target *received* this long -> lost (hold at the last one)
-    target_latency_s: float | None = None  # fused: longest capture->reception latency used (None: swarm/recon.py latency_allowance)
+    target_latency_s: float | None = (
+        None  # fused: longest capture->reception latency used (None: swarm/recon.py latency_allowance)
+    )
     target_loss: float = 0.0  # fault injection: share of received TARGET messages dropped (seeded per agent)
     status_period_s: float = 1.0
     status_expiry_s: int = 10

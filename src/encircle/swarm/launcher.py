@@ -391,7 +391,9 @@ class _SwarmSession:
         if cfg.vehicle == "sim" and not any("vehicle-kernel" in a for a in cfg.agent_args):
             from encircle.swarm.process import warm_vehicle
 
-            warm_vehicle(cfg.scenario.model_copy(update={"vehicle": cfg.scenario.vehicle.model_copy(update={"backend": "numba"})}))
+            warm_vehicle(
+                cfg.scenario.model_copy(update={"vehicle": cfg.scenario.vehicle.model_copy(update={"backend": "numba"})})
+            )
         self.broker.start()
         self.children.add("broker", "mosquitto", self.broker.process, str(self.broker.log_path))
         if self.sitl is not None:  # one ArduCopter SITL per agent, watched like every child
@@ -524,7 +526,7 @@ class _SwarmSession:
             self._report(e)
 
     def _note_broker_cpu(self, t0: float) -> None:
-        """mosquitto's CPU seconds over the mission (``/proc``), where the same process ran all along."""
+        """Mosquitto's CPU seconds over the mission (``/proc``), where the same process ran all along."""
         pid, c0 = getattr(self, "_broker_cpu0", (None, None))
         c1 = pid_cpu_s(pid) if pid is not None and pid == self.broker.pid else None
         sim = min(time.time() - t0, self.cfg.scenario.duration_s)

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
-from pathlib import Path
 
 from encircle.comms.messages import LinkStatus, Mode, StatusMessage, encode
 from encircle.comms.topics import status_topic

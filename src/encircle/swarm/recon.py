@@ -120,6 +120,8 @@ PUBLISH_MIN_UPDATES = 3
 #: scenario's ``perception.filter.loss_timeout_s``, 2 s, is 1-3 frames at the 0.5-1 Hz YOLO reaches on the
 #: shared machine: every missed frame restarted the track under a new id, which the receivers must re-associate)
 YOLO_TRACK_TIMEOUT_S = 6.0
+
+
 class EstimatedTrajectory(Trajectory):
     """A target as the agent knows it: the fused estimate of the track designated ``label``
     (:meth:`TrackFuser.target_state`), at mission time t (clock time ``t0 + t``). Before anything is
@@ -248,7 +250,7 @@ class ReconPerception:
             )
         else:
             raise ValueError(f"detector {self.kind!r}: camera_model | yolo")
-        fcfg = {"auto_id_start": 0}
+        fcfg: dict[str, float] = {"auto_id_start": 0}
         if self.kind == "yolo":  # a frame every 1-2 s: the own tracks must outlive a few missed frames
             fcfg["loss_timeout_s"] = max(cfg.filter.loss_timeout_s, YOLO_TRACK_TIMEOUT_S)
         self.tracker = TargetTracker(cfg.filter.model_copy(update=fcfg))
