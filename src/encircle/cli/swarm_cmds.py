@@ -72,8 +72,8 @@ def agent_cmd(
     target_loss: float = typer.Option(0.0, help="fault injection: share of received TARGET messages dropped"),
     vehicle_kernel: str = typer.Option(
         "numba",
-        help="own simulated rigid body: numba (the compiled kernel, the same numbers within 1e-9, ~20x less CPU per "
-        "period) | scenario (its vehicle.backend)",
+        help="own simulated rigid body: numba (the compiled kernel, the same model within 1e-9; in numpy it is about "
+        "half of a hunter's CPU) | scenario (its vehicle.backend); numba only where it is installed",
     ),
     hold_after: float = typer.Option(0.5, help="failsafe: all silent this long -> hold position (s)"),
     land_after: float = typer.Option(10.0, help="failsafe: ground station silent this long -> land (s)"),

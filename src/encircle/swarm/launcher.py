@@ -388,9 +388,9 @@ class _SwarmSession:
     def start_processes(self) -> None:
         """The broker, then the ground station and one process per agent, each added to the watch list."""
         cfg, common = self.cfg, self.common_args()
-        if cfg.vehicle == "sim" and not any("vehicle-kernel" in a for a in cfg.agent_args):
-            from encircle.swarm.process import warm_vehicle
+        from encircle.swarm.process import have_numba, warm_vehicle
 
+        if cfg.vehicle == "sim" and have_numba() and not any("vehicle-kernel" in a for a in cfg.agent_args):
             warm_vehicle(
                 cfg.scenario.model_copy(update={"vehicle": cfg.scenario.vehicle.model_copy(update={"backend": "numba"})})
             )

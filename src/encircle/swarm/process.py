@@ -140,7 +140,7 @@ def agent_main(
     if vehicle_kernel not in ("numba", "scenario"):
         raise ValueError(f"vehicle kernel {vehicle_kernel!r}: numba | scenario")
     overrides = dict(overrides or {})
-    if vehicle_kernel == "numba" and vehicle == "sim":
+    if vehicle_kernel == "numba" and vehicle == "sim" and have_numba():
         overrides.setdefault("vehicle.backend", "numba")
     scn = load_scenario(scenario, overrides)
     imp = LinkImpairment(loss, delay_s, jitter_s, seed=fault_seed * 100_003 + index + 1)
@@ -204,6 +204,13 @@ def agent_main(
         if log_dir:
             agent.save(log_dir)
         tr.close()
+
+
+def have_numba() -> bool:
+    """numba is installed (the ``fast`` extra); without it the agents fly the numpy model."""
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
 
 
 def warm_vehicle(scn) -> None:
