@@ -207,7 +207,7 @@ def agent_main(
 
 
 def have_numba() -> bool:
-    """numba is installed (the ``fast`` extra); without it the agents fly the numpy model."""
+    """Whether numba is installed (the ``fast`` extra); without it the agents fly the numpy model."""
     import importlib.util
 
     return importlib.util.find_spec("numba") is not None
