@@ -92,8 +92,8 @@ def test_recon_killed_hunters_hold_or_keep_tracking_and_the_ground_flags_it(tmp_
         if f is not None and not f.lost:  # still tracked: on another recon's estimates
             assert 0 not in f.sources and f.sources, (a.name, f.sources)
             continue
-        assert lost and t_kill < lost[0] <= t_kill + 1.0 + 0.1, (a.name, lost)
-        assert scn.targets[ti].id in gs_lost and gs_lost[scn.targets[ti].id] <= t_kill + 1.0 + 0.1
+        assert lost and t_kill < lost[0] <= t_kill + 1.0, (a.name, lost)  # flagged within 1 s of the kill
+        assert scn.targets[ti].id in gs_lost and t_kill < gs_lost[scn.targets[ti].id] <= t_kill + 1.0
         # holding at the last estimate: the target reference stands still
         p1, v1, _ = a.m.targets[ti].state(6.0)
         p2, _, _ = a.m.targets[ti].state(6.9)

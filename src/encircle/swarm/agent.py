@@ -108,7 +108,7 @@ from encircle.geodesy import DEFAULT_ORIGIN, GeodeticOrigin
 from encircle.sim.law_setup import BASELINE_FORMATION_METHODS, build_control_law
 from encircle.sim.mission import Mission, build_mission, formation_offsets
 from encircle.sim.slots import SlotBook
-from encircle.swarm.recon_timing import latency_allowance
+from encircle.swarm.recon_timing import TARGET_LOST_S, latency_allowance
 
 if TYPE_CHECKING:
     from encircle.perception.fusion import TrackFuser
@@ -152,7 +152,7 @@ class AgentOptions:
     yolo_model: str | None = None
     yolo_threads: int | None = 1  # fused recon: onnxruntime intra-op threads (no spinning); None: its default
     recon_thread: bool = False  # fused recon: perception in its own thread (processes); False: inline each period
-    target_lost_s: float = 1.0  # fused: no estimate of the own target *received* this long -> lost (hold at the last one)
+    target_lost_s: float = TARGET_LOST_S  # fused: no estimate of the own target *received* this long -> lost
     target_latency_s: float | None = (
         None  # fused: longest capture->reception latency used (None: swarm/recon.py latency_allowance)
     )

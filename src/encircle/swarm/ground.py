@@ -58,7 +58,7 @@ from encircle.config.scenario import Scenario
 from encircle.geodesy import GeodeticOrigin
 from encircle.sim.mission import Mission, build_mission
 from encircle.swarm.agent import DEFAULT_ORIGIN, GS_HEARTBEAT_ID
-from encircle.swarm.recon_timing import latency_allowance
+from encircle.swarm.recon_timing import TARGET_LOST_S, latency_allowance
 
 
 @dataclass
@@ -150,6 +150,7 @@ class GroundStation:
         origin: GeodeticOrigin = DEFAULT_ORIGIN,
         record=None,
         lost_after_s: float = 1.0,
+        target_lost_s: float | None = None,
         heartbeat_hz: float = 5.0,
         retries: int = 5,
         retry_s: float = 0.3,
@@ -167,6 +168,8 @@ class GroundStation:
         self._o = (origin.lat0_deg, origin.lon0_deg, origin.alt0_m)
         self.record = record
         self.lost_after_s = lost_after_s
+        #: a designated target is lost after this much silence of its estimates (an *agent* after ``lost_after_s``)
+        self.target_lost_s = TARGET_LOST_S if target_lost_s is None else float(target_lost_s)
         self.heartbeat_period = 1.0 / heartbeat_hz
         self.retries, self.retry_s = retries, retry_s
         self.validator = MessageValidator(
@@ -175,7 +178,7 @@ class GroundStation:
             origin=self._o,
             max_age_s={
                 MsgType.STATE: 1.0,
-                MsgType.TARGET: max(1.0, lost_after_s + latency_allowance(scn)),  # valid at capture time (agent.py)
+                MsgType.TARGET: max(1.0, self.target_lost_s + latency_allowance(scn)),  # valid at capture time (agent.py)
                 MsgType.STATUS: 3600.0,
                 MsgType.ACK: 10.0,
                 MsgType.COMMAND: 10.0,
@@ -196,7 +199,7 @@ class GroundStation:
         self.events: list[dict] = []
         self.pending: dict[int, PendingCommand] = {}
         self.estimates: dict[tuple[int, int], tuple[float, TargetEstimateMessage]] = {}  # (source, target) -> newest
-        self._init_tracks(lost_after_s)
+        self._init_tracks(self.target_lost_s)
         self._cid = itertools.count(1)
         self._seq_cmd, self._seq_hb = SequenceCounter(), SequenceCounter()
         self._last_hb = -math.inf
@@ -403,15 +406,15 @@ class GroundStation:
 
     # ------------------------------------------------------------------------------------------ targets
 
-    def _init_tracks(self, lost_after_s: float) -> None:
+    def _init_tracks(self, target_lost_s: float) -> None:
         """The ground station's own fusion of the reconnaissance estimates (no truth: the same
         :class:`~encircle.perception.fusion.TrackFuser` as the agents) and per-recon link figures."""
         from encircle.perception.fusion import TrackFuser
         from encircle.swarm.recon import ReceptionWatch, latency_allowance, target_cues
 
         lat = latency_allowance(self.scn)
-        self.fuser = TrackFuser(ReceptionWatch.fusion_config(lost_after_s, lat), cues=target_cues(self.scn))
-        self.watch = ReceptionWatch(self.fuser, lost_after_s, lat)
+        self.fuser = TrackFuser(ReceptionWatch.fusion_config(target_lost_s, lat), cues=target_cues(self.scn))
+        self.watch = ReceptionWatch(self.fuser, target_lost_s, lat)
         self.track_status: dict[int, str] = {}
         self.echo_events = False  # print target/agent events on the terminal (encircle ground)
         self._last_print = -math.inf
@@ -435,7 +438,7 @@ class GroundStation:
         r["n"] += 1
 
     def _track_status(self, now: float) -> None:
-        """Flag a designated target lost (no estimate for ``lost_after_s``) or back, once each."""
+        """Flag a designated target lost (no estimate received for ``target_lost_s``) or back, once each."""
         for j in range(len(self.m.targets)):
             st = self.watch.target_state(j, now)[3]
             old = self.track_status.get(j, "none")
