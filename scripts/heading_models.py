@@ -26,6 +26,14 @@ MODELS = {
     "cv q=0.01": ({"model": "cv", "accel_psd": 0.01}, False),
     "cv q=0.003": ({"model": "cv", "accel_psd": 0.003}, False),
     "cv q=0.001": ({"model": "cv", "accel_psd": 0.001}, False),
+    **{
+        f"imm q=0.003/{qm:g} {a:g}/{b:g} s": (
+            {"model": "imm", "accel_psd": 0.003, "imm_manoeuvre_accel_psd": qm, "imm_quiet_sojourn_s": a, "imm_manoeuvre_sojourn_s": b},
+            False,
+        )
+        for qm in (0.03, 0.1, 0.3)
+        for a, b in ((10.0, 3.0), (20.0, 2.0))
+    },
     "ctrv (1e-3, 2e-4) + HeadingEstimator": (
         {"model": "ctrv", "accel_psd": 0.05, "ctrv_start_sigmas": 2.0, "speed_accel_psd": 1e-3, "turn_accel_psd": 2e-4},
         False,
@@ -71,6 +79,25 @@ def collect(seed: int, target_seeds: list[int] | None, accel_psd: float) -> dict
     }
 
 
+def cached_collect(cache: str | None, seed: int, target_seeds: list[int] | None, accel_psd: float) -> dict:
+    """:func:`collect`, kept in ``cache/`` (one pickle per seed, car seeds and collecting filter) when given."""
+    if cache is None:
+        return collect(seed, target_seeds, accel_psd)
+    import pickle
+    from pathlib import Path
+
+    tag = ",".join(map(str, target_seeds)) if target_seeds else "scenario"
+    f = Path(cache) / f"seed{seed}_cars{tag}_q{accel_psd:g}.pkl"
+    if f.exists():
+        with f.open("rb") as fh:
+            return pickle.load(fh)
+    d = collect(seed, target_seeds, accel_psd)
+    f.parent.mkdir(parents=True, exist_ok=True)
+    with f.open("wb") as fh:
+        pickle.dump(d, fh)
+    return d
+
+
 def replay(d: dict, fcfg: dict, direct: bool, after: float = 10.0) -> np.ndarray:
     from encircle.perception.fusion import HeadingEstimator
     from encircle.perception.target_filter import TargetFilterConfig, TargetTracker
@@ -111,11 +138,15 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[3, 5, 7])
     ap.add_argument("--target-seeds", default=None, help="per seed, comma-separated car seeds; ';' between seeds")
     ap.add_argument("--collect-accel-psd", type=float, default=0.05)
+    ap.add_argument("--cache", default=None, help="folder: keep each seed's collected measurements there (pickle) and reuse them")
+    ap.add_argument("--models", nargs="*", default=None, help="only these models (names as printed; default all)")
     a = ap.parse_args()
     tsd = [[int(x) for x in s.split(",")] for s in a.target_seeds.split(";")] if a.target_seeds else [None] * len(a.seeds)
-    data = [collect(s, t, a.collect_accel_psd) for s, t in zip(a.seeds, tsd)]
+    data = [cached_collect(a.cache, s, t, a.collect_accel_psd) for s, t in zip(a.seeds, tsd)]
     print(f"seeds {a.seeds}, car seeds {a.target_seeds or 'scenario'}; per car: position m / heading ° / slot 4 m behind m")
     for name, (fcfg, direct) in MODELS.items():
+        if a.models and name not in a.models:
+            continue
         rows = [replay(d, fcfg, direct) for d in data]
         per = " || ".join(" ".join(f"V{j + 1} {r[j, 0]:.3f}/{r[j, 1]:.2f}/{r[j, 2]:.3f}" for j in range(len(r))) for r in rows)
         print(f"{name:38s} mean slot {np.mean([r[:, 2].mean() for r in rows]):.4f} | {per}")

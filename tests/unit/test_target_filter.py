@@ -378,3 +378,76 @@ def test_ctrv_reverses_heading_instead_of_negative_speed():
     e = tr.estimate(1)
     assert tr.tracks[1].kf.x[3] >= 0.0
     np.testing.assert_allclose(e.velocity, [-2.0, 0.0], atol=0.3)
+
+
+def _straight_then_turn(cfg, seed, w=0.15, speed=2.0, sigma=0.1):
+    """A car driving straight for 25 s, then turning at ``w`` rad/s for 10 s; positions with σ ``sigma`` at
+    20 Hz. Returns the heading error of the estimated velocity's direction (°, signed) on the straight
+    part (t in 10..25 s) and during the turn (t in 26..35 s), and the manoeuvre mode's probability there (IMM)."""
+    rng = np.random.default_rng(seed)
+    R = sigma**2 * np.eye(2)
+    tr = TargetTracker(TargetFilterConfig(**cfg))
+    p, straight, turn, mu = np.zeros(2), [], [], []
+    for k in range(800):
+        t = k * DT
+        psi = w * min(max(t - 25.0, 0.0), 10.0)
+        if k:
+            p = p + speed * DT * np.array([np.cos(psi_prev), np.sin(psi_prev)])
+        psi_prev = psi
+        tr.update(Measurement(t, p + sigma * rng.standard_normal(2), R, target_id=1))
+        v = tr.estimate(1).velocity
+        err = np.degrees((np.arctan2(v[1], v[0]) - psi + np.pi) % (2 * np.pi) - np.pi)
+        kf = tr.tracks[1].kf
+        if 10.0 < t < 25.0:
+            straight.append(err)
+            mu.append((0, kf.mu[1]) if hasattr(kf, "mu") else (0, np.nan))
+        elif 26.0 < t < 35.0:
+            turn.append(err)
+            mu.append((1, kf.mu[1]) if hasattr(kf, "mu") else (1, np.nan))
+    return np.array(straight), np.array(turn), np.array(mu)
+
+
+IMM = {"model": "imm", "accel_psd": 0.003, "imm_manoeuvre_accel_psd": 0.1}
+
+
+def test_imm_follows_a_turn_with_less_lag_than_its_quiet_cv_and_straight_noise_close_to_it():
+    cv = [_straight_then_turn({"model": "cv", "accel_psd": 0.003}, s) for s in range(3)]
+    imm = [_straight_then_turn(IMM, s) for s in range(3)]
+    fast = [_straight_then_turn({"model": "cv", "accel_psd": 0.1}, s) for s in range(3)]
+    lag = {k: -np.mean([r[1].mean() for r in v]) for k, v in (("cv", cv), ("imm", imm), ("fast", fast))}
+    noise = {k: np.mean([r[0].std() for r in v]) for k, v in (("cv", cv), ("imm", imm), ("fast", fast))}
+    assert lag["cv"] > 5.0  # the quiet CV lags a 0.15 rad/s turn by several degrees ...
+    assert lag["imm"] < 0.65 * lag["cv"], lag  # ... the IMM by much less
+    assert noise["imm"] < 1.35 * noise["cv"], noise  # on the straight, about as smooth as the quiet CV
+    assert noise["imm"] < 0.6 * noise["fast"], noise  # and far smoother than a CV of its manoeuvre noise
+
+
+def test_imm_manoeuvre_probability_rises_in_the_turn():
+    _, _, mu = _straight_then_turn(IMM, 0)
+    assert mu[mu[:, 0] == 1, 1].mean() > 2.0 * mu[mu[:, 0] == 0, 1].mean()
+
+
+def test_imm_with_equal_models_is_the_cv_filter():
+    rng = np.random.default_rng(4)
+    R = 0.2**2 * np.eye(2)
+    a = TargetTracker(TargetFilterConfig(model="cv", accel_psd=0.02))
+    b = TargetTracker(TargetFilterConfig(model="imm", accel_psd=0.02, imm_manoeuvre_accel_psd=0.02))
+    for k in range(300):
+        t = k * DT * (1.0 + 0.3 * (k % 3))  # uneven steps
+        z = circle_truth(t)[0] + 0.2 * rng.standard_normal(2)
+        a.update(Measurement(t, z, R, target_id=1))
+        b.update(Measurement(t, z, R, target_id=1))
+    ea, eb = a.estimate(1, t + 0.4), b.estimate(1, t + 0.4)
+    np.testing.assert_allclose(eb.chi, ea.chi, atol=1e-9)
+    np.testing.assert_allclose(eb.covariance, ea.covariance, atol=1e-9)
+
+
+def test_imm_transition_is_a_markov_chain():
+    from encircle.perception.target_filter import imm_transition
+
+    P1, P2 = imm_transition(0.3, 10.0, 3.0), imm_transition(0.7, 10.0, 3.0)
+    np.testing.assert_allclose(P1.sum(axis=1), 1.0)
+    np.testing.assert_allclose(P1 @ P2, imm_transition(1.0, 10.0, 3.0), atol=1e-12)  # Chapman–Kolmogorov
+    np.testing.assert_allclose(imm_transition(0.0, 10.0, 3.0), np.eye(2))
+    pi = imm_transition(1e4, 10.0, 3.0)[0]
+    np.testing.assert_allclose(pi, [10.0 / 13.0, 3.0 / 13.0])  # stationary: time shares of the sojourns

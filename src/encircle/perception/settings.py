@@ -133,10 +133,12 @@ class LocalizationNoiseProfile(_Model):
 class TargetFilterConfig(_Model):
     """Settings of the per-target Kalman filter and of the tracker (policies: :mod:`encircle.perception.target_filter`)."""
 
-    model: Literal["cv", "ca", "ctrv"] = Field(
+    model: Literal["cv", "ca", "ctrv", "imm"] = Field(
         "cv",
-        description="motion model: constant velocity, constant acceleration, or constant turn rate and velocity "
-        "(ctrv: state [n, e, ψ, speed, ψ̇], an extended Kalman filter; it starts as cv until the speed is known)",
+        description="motion model: constant velocity, constant acceleration, constant turn rate and velocity "
+        "(ctrv: state [n, e, ψ, speed, ψ̇], an extended Kalman filter; it starts as cv until the speed is known), or "
+        "imm: interacting multiple models, a quiet cv (accel_psd) and a manoeuvre cv (imm_manoeuvre_accel_psd) mixed "
+        "by their likelihoods",
     )
     accel_psd: float = Field(1.0, gt=0.0, le=1e6, description="CV: white-acceleration spectral density, m²/s³ (0 < x ≤ 1e6)")
     jerk_psd: float = Field(1.0, gt=0.0, le=1e6, description="CA: white-jerk spectral density, m²/s⁵ (0 < x ≤ 1e6)")
@@ -145,6 +147,15 @@ class TargetFilterConfig(_Model):
     )
     turn_accel_psd: float = Field(
         1e-3, gt=0.0, le=1e6, description="CTRV: white turn-rate acceleration spectral density, rad²/s³ (0 < x ≤ 1e6)"
+    )
+    imm_manoeuvre_accel_psd: float = Field(
+        0.1, gt=0.0, le=1e6, description="IMM: the manoeuvre model's white-acceleration spectral density, m²/s³ (0 < x ≤ 1e6)"
+    )
+    imm_quiet_sojourn_s: float = Field(
+        10.0, gt=0.0, le=MAX_TIME_S, description="IMM: mean time the target stays in the quiet model, s (0 < x ≤ 1e6)"
+    )
+    imm_manoeuvre_sojourn_s: float = Field(
+        3.0, gt=0.0, le=MAX_TIME_S, description="IMM: mean time the target stays in the manoeuvre model, s (0 < x ≤ 1e6)"
     )
     ctrv_start_sigmas: float = Field(
         4.0,
@@ -193,7 +204,7 @@ class TargetFilterConfig(_Model):
 
     @property
     def state_dim(self) -> int:
-        return {"cv": 4, "ca": 6, "ctrv": 5}[self.model]
+        return {"cv": 4, "ca": 6, "ctrv": 5, "imm": 4}[self.model]
 
 
 class HeadingConfig(_Model):

@@ -22,7 +22,13 @@ Motion models (continuous white-noise models, discretized exactly):
   starts as ``"cv"`` (``accel_psd``) and turns into CTRV once the speed exceeds ``ctrv_start_sigmas``
   standard deviations of the velocity (the heading is then known well enough to linearize around); its
   ψ̇ then starts at 0 with σ 0.1 rad/s. Its estimates report ``χ`` and the 4×4 covariance of
-  ``[n, e, v_n, v_e]`` (first order), plus ``heading``, ``turn_rate`` and their covariance.
+  ``[n, e, v_n, v_e]`` (first order), plus ``heading``, ``turn_rate`` and their covariance;
+* ``"imm"`` — interacting multiple models (:class:`ImmTargetFilter`): two CV models on ``[n, e, v_n, v_e]``,
+  a quiet one (``accel_psd``: smooth on straight segments) and a manoeuvre one (``imm_manoeuvre_accel_psd``:
+  its velocity follows a turn quickly), switching as a continuous-time Markov chain with mean sojourn
+  times ``imm_quiet_sojourn_s`` / ``imm_manoeuvre_sojourn_s`` (:func:`imm_transition`), mixed by their
+  innovation likelihoods; the estimate is the moment-matched mixture (a CV estimate: ``χ`` and its 4×4
+  covariance, the spread between the models included).
 
 Policies (documented choices; the paper is silent on all of them):
 
@@ -77,6 +83,8 @@ __all__ = [
     "TargetEstimate",
     "KalmanTargetFilter",
     "CtrvTargetFilter",
+    "ImmTargetFilter",
+    "imm_transition",
     "make_filter",
     "ctrv_transition",
     "ctrv_process_noise",
@@ -383,17 +391,137 @@ class CtrvTargetFilter:
         return x[:2].copy(), sp * np.array([c, s_]), None, 0.5 * (P4 + P4.T), (psi, float(x[4]), hc)
 
 
+def imm_transition(dt: float, quiet_sojourn_s: float, manoeuvre_sojourn_s: float) -> np.ndarray:
+    """Mode transition probabilities ``Π[i, j] = P(mode j at t + dt | mode i at t)`` of the IMM's
+    two-state continuous-time Markov chain (mode 0 quiet, 1 manoeuvre; exit rates 1/sojourn), exact."""
+    l0, l1 = 1.0 / quiet_sojourn_s, 1.0 / manoeuvre_sojourn_s
+    f = 1.0 - np.exp(-(l0 + l1) * max(float(dt), 0.0))
+    p01, p10 = l0 / (l0 + l1) * f, l1 / (l0 + l1) * f
+    return np.array([[1.0 - p01, p01], [p10, 1.0 - p10]])
+
+
+class ImmTargetFilter:
+    """Interacting multiple models (Blom & Bar-Shalom 1988) for one target (module docstring, ``"imm"``):
+    two constant-velocity Kalman filters on ``[n, e, v_n, v_e]``, a quiet one (``accel_psd``) and a
+    manoeuvre one (``imm_manoeuvre_accel_psd``), with mode probabilities ``mu``. Each update: mixing
+    (each model restarts from the mixture of both, weighted by ``Π(dt)`` and ``mu``), prediction, update,
+    and ``mu`` ∝ the models' Gaussian innovation likelihoods. The estimate (``x``, ``P``) is the moment-matched
+    mixture. The same interface as :class:`KalmanTargetFilter`; the gate is applied to the mixture's innovation."""
+
+    def __init__(self, config: TargetFilterConfig, t: float, position: np.ndarray, cov: np.ndarray):
+        self.config = config
+        self.qs = (config.accel_psd, config.imm_manoeuvre_accel_psd)
+        self.H = np.zeros((2, 4))
+        self.H[0, 0] = self.H[1, 1] = 1.0
+        self.initialize(t, position, cov)
+
+    def initialize(self, t: float, position: np.ndarray, cov: np.ndarray) -> None:
+        self.t = float(t)
+        x = np.zeros(4)
+        x[:2] = np.asarray(position, float)[:2]
+        P = np.zeros((4, 4))
+        P[:2, :2] = np.asarray(cov, float)
+        P[2, 2] = P[3, 3] = self.config.init_vel_sigma**2
+        self.xs, self.Ps = [x.copy(), x.copy()], [P.copy(), P.copy()]
+        l0, l1 = 1.0 / self.config.imm_quiet_sojourn_s, 1.0 / self.config.imm_manoeuvre_sojourn_s
+        self.mu = np.array([l1, l0]) / (l0 + l1)  # the chain's stationary distribution
+        self.x, self.P = self._combine(self.xs, self.Ps, self.mu)
+
+    @staticmethod
+    def _combine(xs, Ps, mu) -> tuple[np.ndarray, np.ndarray]:
+        x = mu[0] * xs[0] + mu[1] * xs[1]
+        P = np.zeros((4, 4))
+        for j in range(2):
+            d = xs[j] - x
+            P += mu[j] * (Ps[j] + np.outer(d, d))
+        return x, 0.5 * (P + P.T)
+
+    def _mix_predict(self, t: float):
+        """Mixing and prediction to ``t``: the models' predicted states, covariances and ``mu`` (pure)."""
+        dt = float(t) - self.t
+        if dt < 0.0:
+            raise ValueError(f"cannot predict backwards: filter time {self.t}, requested {t}")
+        if dt == 0.0:
+            return [x.copy() for x in self.xs], [P.copy() for P in self.Ps], self.mu.copy()
+        Pi = imm_transition(dt, self.config.imm_quiet_sojourn_s, self.config.imm_manoeuvre_sojourn_s)
+        c = Pi.T @ self.mu  # predicted mode probabilities
+        F = transition_matrix("cv", dt)
+        xs, Ps = [], []
+        for j in range(2):
+            w = Pi[:, j] * self.mu / c[j]  # P(mode i before | mode j after)
+            x0, P0 = self._combine(self.xs, self.Ps, w)
+            xs.append(F @ x0)
+            P1 = F @ P0 @ F.T + process_noise("cv", dt, self.qs[j])
+            Ps.append(0.5 * (P1 + P1.T))
+        return xs, Ps, c
+
+    def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The mixture's state and covariance predicted to ``t >= self.t`` (pure)."""
+        xs, Ps, c = self._mix_predict(t)
+        return self._combine(xs, Ps, c)
+
+    def predict(self, t: float) -> None:
+        if float(t) <= self.t:
+            return
+        self.xs, self.Ps, self.mu = self._mix_predict(t)
+        self.t = float(t)
+        self.x, self.P = self._combine(self.xs, self.Ps, self.mu)
+
+    def innovation(self, t: float, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        x, P = self.predicted(t)
+        nu = np.asarray(z, float)[:2] - x[:2]
+        S = P[:2, :2] + np.asarray(R, float)
+        return nu, S, float(nu @ np.linalg.solve(S, nu))
+
+    def update(self, t: float, z: np.ndarray, R: np.ndarray, gate: float = float("inf")) -> tuple[bool, float]:
+        """Predict to ``t``, then update with ``z`` if the mixture's ``d² <= gate`` (as
+        :meth:`KalmanTargetFilter.update`); each model by its own Kalman gain (Joseph form)."""
+        self.predict(t)
+        R = np.asarray(R, float)
+        z = np.asarray(z, float)[:2]
+        nu = z - self.x[:2]
+        S = self.P[:2, :2] + R
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        if not d2 <= gate:
+            return False, d2
+        logl = np.zeros(2)
+        for j in range(2):
+            x, P = self.xs[j], self.Ps[j]
+            nj = z - x[:2]
+            Sj = P[:2, :2] + R
+            K = np.linalg.solve(Sj, P[:2, :]).T
+            IKH = np.eye(4) - K @ self.H
+            self.xs[j] = x + K @ nj
+            Pj = IKH @ P @ IKH.T + K @ R @ K.T
+            self.Ps[j] = 0.5 * (Pj + Pj.T)
+            _, logdet = np.linalg.slogdet(2.0 * np.pi * Sj)
+            logl[j] = -0.5 * (float(nj @ np.linalg.solve(Sj, nj)) + logdet)
+        w = self.mu * np.exp(logl - logl.max())
+        self.mu = np.clip(w / w.sum(), 1e-9, 1.0)
+        self.mu /= self.mu.sum()
+        self.x, self.P = self._combine(self.xs, self.Ps, self.mu)
+        return True, d2
+
+    def chi(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]:
+        """Predicted to ``t``: the mixture's position, velocity, ``None``, its 4×4 covariance, ``None``."""
+        x, P = self.predicted(t)
+        return x[:2].copy(), x[2:4].copy(), None, P, None
+
+
 def make_filter(config: TargetFilterConfig, t: float, position: np.ndarray, cov: np.ndarray):
-    """The per-target filter of ``config.model``: :class:`CtrvTargetFilter` or :class:`KalmanTargetFilter`."""
+    """The per-target filter of ``config.model``: :class:`CtrvTargetFilter`, :class:`ImmTargetFilter` or
+    :class:`KalmanTargetFilter`."""
     if config.model == "ctrv":
         return CtrvTargetFilter(config, t, position, cov)
+    if config.model == "imm":
+        return ImmTargetFilter(config, t, position, cov)
     return KalmanTargetFilter(config, t, position, cov)
 
 
 @dataclass
 class _Track:
     target_id: Hashable
-    kf: KalmanTargetFilter | CtrvTargetFilter
+    kf: KalmanTargetFilter | CtrvTargetFilter | ImmTargetFilter
     created_t: float
     last_update_t: float
     hit_times: deque = field(default_factory=deque)
