@@ -1,13 +1,17 @@
 """Target-filter models compared offline on the measurements of the Table 3 run (issue 14).
 
     python scripts/heading_models.py [--seeds 3 5 7] [--target-seeds 21,22,23] [--collect-accel-psd 0.05]
+                                     [--cache DIR] [--models NAME ...]
 
 Analysis only (the evaluator reads the truth; the agents never do). For each scenario seed: one
 single-process ``paper-localize-track`` run (60 s) records every localized measurement fed to the
 tracker (time, position, covariance, source, label) with the filter ``--collect-accel-psd`` flies by;
 then each model below is replayed on those measurements, predicted to every 50 ms period, and its
-heading is taken as the law takes it (``HeadingEstimator`` on the estimated velocity and its covariance;
-``direct``: the CTRV filter's own heading). Printed per car over t ≥ 10 s: mean position error (m), mean
+heading is taken as the law takes it (``HeadingEstimator`` on the estimated velocity and its covariance,
+with the scenario's or the named ``HeadingConfig``; ``direct`` / "velocity direction": the CTRV filter's
+own heading, else the direction of the estimated velocity). Models: CV at several q, the IMM (quiet CV +
+manoeuvre CV), CA at several jerk densities, CTRV. ``--cache DIR`` keeps each seed's collected
+measurements (a 60 s run each) so that further models replay in seconds; ``--models`` picks some. Printed per car over t ≥ 10 s: mean position error (m), mean
 heading error (°) and the mean error of a slot 4 m behind the car (m, the arc's centre slot: position
 and heading error together), and their mean over the cars and seeds. Open loop: the hunters and the
 reconnaissance paths are those of the collected run, so this compares estimators, not closed-loop
@@ -21,18 +25,44 @@ import math
 
 import numpy as np
 
-MODELS = {
+MODELS: dict[str, tuple[dict, bool | dict]] = {
     "cv q=0.05": ({"model": "cv", "accel_psd": 0.05}, False),
     "cv q=0.01": ({"model": "cv", "accel_psd": 0.01}, False),
     "cv q=0.003": ({"model": "cv", "accel_psd": 0.003}, False),
     "cv q=0.001": ({"model": "cv", "accel_psd": 0.001}, False),
     **{
         f"imm q=0.003/{qm:g} {a:g}/{b:g} s": (
-            {"model": "imm", "accel_psd": 0.003, "imm_manoeuvre_accel_psd": qm, "imm_quiet_sojourn_s": a, "imm_manoeuvre_sojourn_s": b},
+            {
+                "model": "imm",
+                "accel_psd": 0.003,
+                "imm_manoeuvre_accel_psd": qm,
+                "imm_quiet_sojourn_s": a,
+                "imm_manoeuvre_sojourn_s": b,
+            },
             False,
         )
         for qm in (0.03, 0.1, 0.3)
         for a, b in ((10.0, 3.0), (20.0, 2.0))
+    },
+    "cv q=0.003 velocity direction": ({"model": "cv", "accel_psd": 0.003}, True),
+    **{
+        f"cv q=0.003 + heading kf q={hq:g} corr={c:g}": (
+            {"model": "cv", "accel_psd": 0.003},
+            {"turn_accel_psd": hq, "correlation_s": c},
+        )
+        for hq, c in ((2e-3, 0.0), (2e-2, 0.3), (2e-4, 0.3), (2e-2, 1.0))
+    },
+    **{f"ca j={j:g}": ({"model": "ca", "jerk_psd": j, "init_acc_sigma": 0.1}, False) for j in (1e-5, 1e-4, 1e-3)},
+    **{
+        f"ca j={j:g} velocity direction": ({"model": "ca", "jerk_psd": j, "init_acc_sigma": 0.1}, True)
+        for j in (1e-5, 3e-5, 1e-4, 3e-4, 1e-3)
+    },
+    **{
+        f"ca j=0.0001 + heading kf q={hq:g} corr={c:g}": (
+            {"model": "ca", "jerk_psd": 1e-4, "init_acc_sigma": 0.1},
+            {"turn_accel_psd": hq, "correlation_s": c},
+        )
+        for hq, c in ((2e-2, 0.3), (2e-1, 0.3), (2e-2, 0.0), (2e-3, 0.0), (2.0, 0.0))
     },
     "ctrv (1e-3, 2e-4) + HeadingEstimator": (
         {"model": "ctrv", "accel_psd": 0.05, "ctrv_start_sigmas": 2.0, "speed_accel_psd": 1e-3, "turn_accel_psd": 2e-4},
@@ -98,13 +128,15 @@ def cached_collect(cache: str | None, seed: int, target_seeds: list[int] | None,
     return d
 
 
-def replay(d: dict, fcfg: dict, direct: bool, after: float = 10.0) -> np.ndarray:
+def replay(d: dict, fcfg: dict, direct: bool | dict, after: float = 10.0) -> np.ndarray:
     from encircle.perception.fusion import HeadingEstimator
+    from encircle.perception.settings import HeadingConfig
     from encircle.perception.target_filter import TargetFilterConfig, TargetTracker
 
     tr = TargetTracker(TargetFilterConfig(**fcfg))
     M = d["P"].shape[1]
-    he = [HeadingEstimator() for _ in range(M)]
+    hcfg = HeadingConfig(**direct) if isinstance(direct, dict) else None
+    he = [HeadingEstimator(hcfg) for _ in range(M)]
     out: list[list] = [[] for _ in range(M)]
     i, meas = 0, d["meas"]
     for k, t in enumerate(d["ts"]):
@@ -119,8 +151,8 @@ def replay(d: dict, fcfg: dict, direct: bool, after: float = 10.0) -> np.ndarray
                 he[j].update(t, None, None)
                 continue
             psi, _ = he[j].update(t, e.velocity, e.covariance[2:4, 2:4])
-            if direct and e.heading is not None:
-                psi = e.heading
+            if direct is True:  # the filter's own heading (CTRV), else its velocity's direction
+                psi = e.heading if e.heading is not None else math.atan2(e.velocity[1], e.velocity[0])
             if t < after:
                 continue
             pt, vt = d["P"][k, j], d["V"][k, j]

@@ -2,6 +2,7 @@
 
     python scripts/recon_figures.py [--duration 60] [--seed 3] [--processes [--out DIR] [--kill-recon R@T]]
                                     [--target-loss P] [--yolo SECONDS] [--no-in-process] [--yolo-r2-processes]
+                                    [--set KEY=VALUE ...]
 
 1. single process: ``simulate(paper-localize-track)`` (the perception loop of sim/perception_loop.py);
 2. distributed, in process: every agent's own code (recon agents detect, localize and filter onboard,
@@ -111,6 +112,13 @@ def main() -> None:
     ap.add_argument("--yolo-group", type=int, default=0, help="also: in process with YOLO on r2, every N periods (0: skip)")
     ap.add_argument("--profile", type=Path, default=None, help="--processes: cProfile every process into DIR (ENCIRCLE_PROFILE)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override (repeatable; VALUE parsed as JSON where it parses), e.g. perception.filter.model=imm",
+    )
     a = ap.parse_args()
 
     from encircle.config.scenario import load_scenario
@@ -122,6 +130,12 @@ def main() -> None:
     over: dict = {"duration_s": a.duration}
     if a.seed is not None:
         over["seed"] = a.seed
+    for kv in a.set:
+        k, v = kv.split("=", 1)
+        try:
+            over[k] = json.loads(v)
+        except ValueError:
+            over[k] = v
     scn = load_scenario("paper-localize-track", over)
     print(f"load average {os.getloadavg()}, {os.cpu_count()} cores; paper-localize-track {a.duration} s, seed {scn.seed}")
     out: dict = {"load_start": os.getloadavg(), "duration_s": a.duration, "seed": scn.seed}

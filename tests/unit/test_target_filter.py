@@ -387,13 +387,12 @@ def _straight_then_turn(cfg, seed, w=0.15, speed=2.0, sigma=0.1):
     rng = np.random.default_rng(seed)
     R = sigma**2 * np.eye(2)
     tr = TargetTracker(TargetFilterConfig(**cfg))
-    p, straight, turn, mu = np.zeros(2), [], [], []
+    p, psi, straight, turn, mu = np.zeros(2), 0.0, [], [], []
     for k in range(800):
         t = k * DT
+        if k:  # moved along the previous period's heading
+            p = p + speed * DT * np.array([np.cos(psi), np.sin(psi)])
         psi = w * min(max(t - 25.0, 0.0), 10.0)
-        if k:
-            p = p + speed * DT * np.array([np.cos(psi_prev), np.sin(psi_prev)])
-        psi_prev = psi
         tr.update(Measurement(t, p + sigma * rng.standard_normal(2), R, target_id=1))
         v = tr.estimate(1).velocity
         err = np.degrees((np.arctan2(v[1], v[0]) - psi + np.pi) % (2 * np.pi) - np.pi)

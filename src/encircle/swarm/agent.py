@@ -601,7 +601,7 @@ class Agent:
 
         m = build_mission(scn)  # never the shared one: its trajectories are the truth
         self._truth = guard_truth(m.targets, owner=f"agent {self.i}")
-        psd = scn.perception.filter.accel_psd if scn.perception is not None and scn.perception.filter.model == "cv" else 0.05
+        psd = scn.perception.filter.accel_psd if scn.perception is not None and scn.perception.filter.model != "ctrv" else 0.05
         cues = target_cues(scn)
         lat = latency_allowance(scn, self.opt.target_latency_s)
         fuser = self.fuser = TrackFuser(ReceptionWatch.fusion_config(self.opt.target_lost_s, lat, accel_psd=psd), cues=cues)
