@@ -44,6 +44,19 @@ MODELS: dict[str, tuple[dict, bool | dict]] = {
         for qm in (0.03, 0.1, 0.3)
         for a, b in ((10.0, 3.0), (20.0, 2.0))
     },
+    **{
+        f"imm q={q0:g}/{qm:g} 20/2 s": (
+            {
+                "model": "imm",
+                "accel_psd": q0,
+                "imm_manoeuvre_accel_psd": qm,
+                "imm_quiet_sojourn_s": 20.0,
+                "imm_manoeuvre_sojourn_s": 2.0,
+            },
+            False,
+        )
+        for q0, qm in ((0.001, 0.01), (0.001, 0.03))
+    },
     "cv q=0.003 velocity direction": ({"model": "cv", "accel_psd": 0.003}, True),
     **{
         f"cv q=0.003 + heading kf q={hq:g} corr={c:g}": (
