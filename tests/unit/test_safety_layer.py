@@ -10,7 +10,15 @@ from hypothesis.extra.numpy import arrays
 
 from encircle.control.limits import clip_norm, speed_capped_accel
 from encircle.control.safety.allocation import budget_scale, priority_accel
-from encircle.control.safety.barrier import BarrierParams, BrakingBarrier, barrier_range, barrier_rows, make_braking_barrier
+from encircle.control.safety.barrier import (
+    BarrierParams,
+    BrakingBarrier,
+    backup_command,
+    barrier_range,
+    barrier_rows,
+    make_braking_barrier,
+)
+from encircle.control.safety.project import safe_commands
 
 PRM = BarrierParams(Rs=1.3, a_brake=3.0, lag=0.17, period=0.05, a_max=6.0)
 vec = arrays(np.float64, (6, 3), elements=st.floats(-20, 20))
@@ -215,27 +223,87 @@ def test_pair_accelerating_together_stops_outside_rs_with_lag(lag_steps):
 def test_barrier_command_stays_within_a_max():
     """Nothing after the layer re-clips its push (docs/design.md §3.2): a projection longer than a_max
     is brought back onto the sphere along the segment to the shortest command that meets the rows (so
-    every row still holds); only rows that no command within a_max meets are left to the clip and counted."""
-    bb = BrakingBarrier(PRM)
+    every row still holds); rows that no command within a_max meets get the shortest solution scaled to a_max."""
     n = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
     b = np.array([4.0, 1.0, -9.0])
-    u_star = np.array([[4.0, 6.0, 1.0]])  # the projection of (0, 6, 0) onto the first two rows
-    out = bb._within_a_max(u_star, np.array([True]), np.array([0, 3]), n, b)
+    ub = np.array([[0.0, -6.0, 0.0]])
+    # the projection of (0, 6, 0) onto the first two rows is (4, 6, 1), |.| > 6; u0 = (4, 0, 1), then along y
+    out, status = safe_commands(np.array([[0.0, 6.0, 0.0]]), np.array([0, 3]), n, b, ub, 6.0, 1e-9)
     assert np.linalg.norm(out[0]) == pytest.approx(6.0)
     assert np.all(n @ out[0] >= b - 1e-9)
-    np.testing.assert_allclose(out[0], [4.0, np.sqrt(36 - 17), 1.0])  # u0 = (4, 0, 1), then along y
-    assert bb.infeasible == 0
-    far = bb._within_a_max(np.array([[7.0, 0.0, 0.0]]), np.array([True]), np.array([0, 1]), n[:1], np.array([7.0]))
-    np.testing.assert_allclose(far[0], [7.0, 0.0, 0.0])  # u0 itself is beyond a_max: kept, counted
-    assert bb.infeasible == 1
+    np.testing.assert_allclose(out[0], [4.0, np.sqrt(36 - 17), 1.0])
+    assert status[0] == 0
+    # x ≥ 7 and z ≥ 1: no command within 6 m/s² meets them; u0 = (7, 0, 1) scaled to 6
+    out, status = safe_commands(np.zeros((1, 3)), np.array([0, 2]), n[:2], np.array([7.0, 1.0]), ub, 6.0, 1e-9)
+    np.testing.assert_allclose(out[0], np.array([7.0, 0.0, 1.0]) * 6.0 / np.sqrt(50.0))
+    assert status[0] == 2
+    # x ≥ 1 and −x ≥ 1 contradict: capped at the backup (n · ub = 0 for both), x = 0
+    out, status = safe_commands(np.array([[2.0, 1.0, 0.0]]), np.array([0, 2]), n[[0, 2]], np.array([1.0, 1.0]), ub, 6.0, 1e-9)
+    np.testing.assert_allclose(out[0], [0.0, 1.0, 0.0], atol=1e-12)
+    assert status[0] == 1
+
+
+def _squeezed_rows(rng, A, K):
+    """Row sets that mostly contradict each other: K rows with normals from every side and b > 0."""
+    N = rng.normal(size=(A * K, 3))
+    N /= np.linalg.norm(N, axis=1)[:, None]
+    B = rng.uniform(-1.0, 4.0, A * K)
+    return N, B, np.arange(A + 1, dtype=np.int64) * K
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_contradicting_rows_are_capped_at_the_backup(seed):
+    """An agent squeezed from opposite sides (rows that no command meets) flies the projection onto its
+    rows capped at the backup command, ``b ← min(b, n · u_b)``: always a command, within a_max, meeting every
+    capped row; an agent with a solution within a_max gets exactly the projection (the same as
+    :func:`project_agents`), never capped. Compiled equals plain Python."""
+    from encircle.control.safety.project import project_agents
+
+    rng = np.random.default_rng(seed)
+    A, K = 200, 6
+    N, B, off = _squeezed_rows(rng, A, K)
+    uh = rng.normal(0, 3, (A, 3))
+    vel = rng.normal(0, 2, (A, 3))
+    vel[:5] = 0.0
+    ub = backup_command(vel, PRM)
+    u, status = safe_commands(uh, off, N, B, ub, PRM.a_max, PRM.tol)
+    capped = status == 1
+    assert 0 < capped.sum() < A
+    assert np.all(np.linalg.norm(u, axis=1) <= PRM.a_max * (1 + 1e-6))
+    proj, ok, _ = project_agents(uh, off, N, B, PRM.tol)
+    for a in range(A):
+        n, b = N[off[a] : off[a + 1]], B[off[a] : off[a + 1]]
+        if capped[a]:
+            bc = np.minimum(b, n @ ub[a])
+            assert np.all(n @ u[a] >= bc - 1e-7)
+            assert not ok[a]
+            assert np.all(n @ ub[a] >= bc - 1e-9)
+        elif status[a] == 0:
+            assert ok[a] and np.all(n @ u[a] >= b - 1e-7)
+            if np.linalg.norm(proj[a]) <= PRM.a_max:
+                np.testing.assert_allclose(u[a], proj[a], atol=1e-12)
+        else:  # no solution within a_max: the shortest one, scaled
+            assert ok[a] and np.linalg.norm(u[a]) == pytest.approx(PRM.a_max)
+    if hasattr(safe_commands, "py_func"):
+        u2, s2 = safe_commands.py_func(uh, off, N, B, ub, PRM.a_max, PRM.tol)
+        np.testing.assert_allclose(u2, u, atol=1e-12)
+        np.testing.assert_array_equal(s2, status)
+
+
+def test_backup_command_brakes_along_the_velocity():
+    """The backup decelerates at a_bk (the whole braking, 6 m/s² here) along the own velocity; slower than
+    a_bk T it stops within the period."""
+    vel = np.array([[3.0, 0.0, 0.0], [0.0, -0.1, 0.0], [0.0, 0.0, 0.0]])
+    ub = backup_command(vel, PRM)
+    np.testing.assert_allclose(ub, [[-6.0, 0.0, 0.0], [0.0, 0.1 / 0.05, 0.0], [0.0, 0.0, 0.0]])
 
 
 class _Capture(BrakingBarrier):
     """Records the row stage's output (the agents to project and their rows) instead of projecting."""
 
-    def _project_active(self, u, active, offsets, n, b):
+    def _project_active(self, u, active, offsets, n, b, ub):
         self.got = (np.asarray(active), np.asarray(offsets), np.asarray(n), np.asarray(b))
-        return super()._project_active(u, active, offsets, n, b)
+        return super()._project_active(u, active, offsets, n, b, ub)
 
 
 def _rows_by_agent(got):
@@ -274,8 +342,7 @@ def test_numba_rows_kernel_builds_the_numpy_rows(seed):
 @pytest.mark.parametrize("seed", range(4))
 def test_numba_rows_kernel_gives_the_numpy_commands(seed):
     """With the numba row stage the layer's commands equal the numpy path's to 1e-9, period after period,
-    on dense moving states (mostly the exact projection; where an agent's rows contradict, both paths hand
-    the same rows, possibly in another order, to the same OSQP fallback)."""
+    on dense moving states (the same rows, possibly in another order, to the same per-agent solver)."""
     pytest.importorskip("numba")
     from encircle.kernels.barrier import barrier_rows_kernel
 

@@ -6,8 +6,8 @@ search, row building and the test of each row, in one pass over the spatial hash
 speed range, :func:`~encircle.control.safety.barrier.barrier_rows` for both agents of a pair, the test
 ``n · û ≥ b``): every unordered pair within ``radius`` is visited once (the hash of
 :func:`encircle.kernels.hooke.build_cell_hash`, cells of side ``radius``: 27 lookups), kept iff it lies
-within its own barrier range, and gives both agents their row (``n_ji = −n_ij``, the same ``b``: every
-term of ``b`` is symmetric in the pair). It returns only the rows of the agents that violate at least
+within its own barrier range, and gives both agents their row from one evaluation (``n_ji = −n_ij``,
+the same ``b``: every term of ``b`` is symmetric in the pair). It returns only the rows of the agents that violate at least
 one of theirs, grouped by agent (the input of :func:`~encircle.control.safety.project.project_agents`),
 with the number of rows built and the smallest ``h``. The numpy path stays the reference (tests hold
 the commands equal to 1e-9 on random dense states).
@@ -20,7 +20,10 @@ import math
 import numpy as np
 from numba import njit
 
+from encircle.control.avoidance import coincident_direction
 from encircle.kernels.hooke import _key, _row_stride, build_cell_hash
+
+_coincident_direction = njit(cache=True, inline="always")(coincident_direction)
 
 
 @njit(cache=True, inline="always")
@@ -29,17 +32,14 @@ def _row(dx, dy, dz, wx, wy, wz, id_sign, Rs, a_brake, lag, a_lag, gamma, min_ga
     sign(id_self − id_other)``: ``n`` into ``out``, returns ``(b, h)`` —
     :func:`encircle.control.safety.barrier.barrier_rows`, the same operations."""
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if d == 0.0:
-        sv = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if sv > 0:
-            s = max(sv, 1e-300)
-            out[0], out[1], out[2] = wx / s, wy / s, wz / s
-        else:  # at rest on each other: the higher index towards +x, the lower towards −x (odd in the pair)
-            out[0], out[1], out[2] = (1.0 if id_sign >= 0 else -1.0), 0.0, 0.0
-    else:
-        ds = max(d, 1e-9)
-        out[0], out[1], out[2] = dx / ds, dy / ds, dz / ds
+    if d == 0.0:  # the Hooke filter's coincident rule (the barrier's n is its direction for Δv, sign(id_i − id_j))
+        nx, ny, nz, resolved = _coincident_direction(wx, wy, wz, math.sqrt(wx * wx + wy * wy + wz * wz), id_sign)
+        if not resolved:
+            nx, ny, nz = 1.0, 0.0, 0.0
+        out[0], out[1], out[2] = nx, ny, nz
     ds = max(d, 1e-9)
+    if d != 0.0:
+        out[0], out[1], out[2] = dx / ds, dy / ds, dz / ds
     ddot = out[0] * wx + out[1] * wy + out[2] * wz
     t, ac = lag, a_lag
     g = d + ddot * t - 0.5 * ac * t * t - Rs
@@ -81,18 +81,23 @@ def barrier_rows_kernel(pos, vel, u, radius, Rs, a_brake, lag, period, a_max, a_
     pi = np.empty(cap, dtype=np.int64)
     pj = np.empty(cap, dtype=np.int64)
     pn = np.empty((cap, 3))
-    pnj = np.empty((cap, 3))
     pb = np.empty(cap)
-    pbj = np.empty(cap)
     bad = np.zeros(N, dtype=np.bool_)
     cnt = np.zeros(N, dtype=np.int64)
     nb = np.empty(3)
-    nbj = np.empty(3)
+    ps = np.empty((N, 3))  # positions and speeds in the hash's order: the candidate test reads them in sequence
+    vs = np.empty(N)
+    for s in range(N):
+        q = order[s]
+        ps[s, 0], ps[s, 1], ps[s, 2] = pos[q, 0], pos[q, 1], pos[q, 2]
+        vs[s] = speed[q]
+    w0 = 2.0 * a_max * period
     P = 0
     min_h = np.inf
     for s in range(N):
         i = order[s]
         cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
+        px, py, pz, si = ps[s, 0], ps[s, 1], ps[s, 2], vs[s]
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
@@ -102,49 +107,44 @@ def barrier_rows_kernel(pos, vel, u, radius, Rs, a_brake, lag, period, a_max, a_
                     for t in range(b0, start[k + 1]):
                         if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
                             continue
+                        ex, ey, ez = px - ps[t, 0], py - ps[t, 1], pz - ps[t, 2]
+                        d2 = ex * ex + ey * ey + ez * ez  # the same value for (a, c) below: (−x)² = x²
+                        if d2 > r2:
+                            continue
+                        if math.sqrt(d2) > _range(si + vs[t] + w0, Rs, a_brake, lag, period, a_lag):
+                            continue
                         j = order[t]
                         a, c = min(i, j), max(i, j)  # the numpy path's pair (a, c), a < c
                         dx = pos[a, 0] - pos[c, 0]
                         dy = pos[a, 1] - pos[c, 1]
                         dz = pos[a, 2] - pos[c, 2]
-                        if dx * dx + dy * dy + dz * dz > r2:
-                            continue
-                        w = speed[a] + speed[c] + 2.0 * a_max * period
-                        if math.sqrt(dx * dx + dy * dy + dz * dz) > _range(w, Rs, a_brake, lag, period, a_lag):
-                            continue
                         wx = vel[a, 0] - vel[c, 0]
                         wy = vel[a, 1] - vel[c, 1]
                         wz = vel[a, 2] - vel[c, 2]
-                        sg = 1.0 if a > c else -1.0
-                        b, h = _row(dx, dy, dz, wx, wy, wz, sg, Rs, a_brake, lag, a_lag, gamma, min_gap, nb)
-                        bj, _ = _row(-dx, -dy, -dz, -wx, -wy, -wz, -sg, Rs, a_brake, lag, a_lag, gamma, min_gap, nbj)
+                        # a < c: sign(id_a − id_c) = −1; c's row is n_c = −n with the same b (every term of b is
+                        # symmetric in the pair), so one evaluation gives both
+                        b, h = _row(dx, dy, dz, wx, wy, wz, -1, Rs, a_brake, lag, a_lag, gamma, min_gap, nb)
                         min_h = min(min_h, h)
                         if P == cap:
                             cap *= 2
                             pi2 = np.empty(cap, dtype=np.int64)
                             pj2 = np.empty(cap, dtype=np.int64)
                             pn2 = np.empty((cap, 3))
-                            pnj2 = np.empty((cap, 3))
                             pb2 = np.empty(cap)
-                            pbj2 = np.empty(cap)
                             pi2[:P] = pi[:P]
                             pj2[:P] = pj[:P]
                             pn2[:P] = pn[:P]
-                            pnj2[:P] = pnj[:P]
                             pb2[:P] = pb[:P]
-                            pbj2[:P] = pbj[:P]
-                            pi, pj, pn, pnj, pb, pbj = pi2, pj2, pn2, pnj2, pb2, pbj2
-                        pi[P], pj[P], pb[P], pbj[P] = a, c, b, bj
+                            pi, pj, pn, pb = pi2, pj2, pn2, pb2
+                        pi[P], pj[P], pb[P] = a, c, b
                         pn[P, 0], pn[P, 1], pn[P, 2] = nb[0], nb[1], nb[2]
-                        pnj[P, 0], pnj[P, 1], pnj[P, 2] = nbj[0], nbj[1], nbj[2]
                         P += 1
                         cnt[a] += 1
                         cnt[c] += 1
                         thr = tol * (1.0 + abs(b))
                         if nb[0] * u[a, 0] + nb[1] * u[a, 1] + nb[2] * u[a, 2] - b < -thr:
                             bad[a] = True
-                        thr = tol * (1.0 + abs(bj))
-                        if nbj[0] * u[c, 0] + nbj[1] * u[c, 1] + nbj[2] * u[c, 2] - bj < -thr:
+                        if -(nb[0] * u[c, 0] + nb[1] * u[c, 1] + nb[2] * u[c, 2]) - b < -thr:
                             bad[c] = True
     # the rows of the agents with a violated row, grouped by agent (agents in index order)
     slot = np.full(N, -1, dtype=np.int64)
@@ -174,7 +174,7 @@ def barrier_rows_kernel(pos, vel, u, radius, Rs, a_brake, lag, period, a_max, a_
             fill[slot[a]] += 1
         if bad[c]:
             r = fill[slot[c]]
-            n_out[r, 0], n_out[r, 1], n_out[r, 2] = pnj[p, 0], pnj[p, 1], pnj[p, 2]
-            b_out[r] = pbj[p]
+            n_out[r, 0], n_out[r, 1], n_out[r, 2] = -pn[p, 0], -pn[p, 1], -pn[p, 2]
+            b_out[r] = pb[p]
             fill[slot[c]] += 1
     return active, offsets, n_out, b_out, 2 * P, min_h

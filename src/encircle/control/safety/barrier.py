@@ -27,17 +27,32 @@ solves its own problem from the states it has::
 
     min_u |u − û_i|²   s.t.   n_ij · u ≥ b_ij = ½ [ (−γ h − φ'(g) ḋ) / (1 + t_lag φ'(g)) − (|Δv|² − ḋ²)/d ]
 
-for every neighbour j within the *barrier range* of the pair (below), with an
-exact solution by :func:`~encircle.control.safety.project.project_agents` (at most 3 rows are active
-in R³; compiled with numba where it is installed). An agent whose ``û_i`` meets all its
-rows keeps it exactly. Where an agent's rows contradict each other (squeezed from opposite sides), its
-problem gets an L1-penalized slack per row (weight ``slack_weight``) and is solved with OSQP, all such
-agents in one sparse block-diagonal problem; counted as ``safety_infeasible`` when a slack is used. ``swarm`` (the simulator) and ``edges`` (one agent over MQTT,
-with the neighbour states it received) build the same rows and give the same commands.
+for every neighbour j within the *barrier range* of the pair (below), with an exact solution by
+:func:`~encircle.control.safety.project.safe_commands` (at most 3 rows are active in R³; compiled with
+numba where it is installed). An agent whose ``û_i`` meets all its rows keeps it exactly.
+
+Squeezed agents (the backup cap). Where an agent's rows contradict each other — neighbours closing from
+opposite sides, as in the 64-agent crossing jam of ``stress-antipodal-64-v3`` — no command meets them.
+The agent's rows are then capped at what its *backup command* gives along each of them,
+
+    b_k ← min(b_k, n_k · u_b),    u_b = −a_bk v_i / max(|v_i|, a_bk T)                    (backup cap)
+
+(decelerate at ``a_bk`` — the whole braking, ``2 a_b`` ≤ ``a_max`` — along the own velocity; the backup
+controller of the backup-set barriers of Gurriet et al. 2020 and Singletary et al. 2022, used here only as a
+command known to exist, not to define ``h`` along its flow). ``u_b`` meets every
+capped row, so the capped problem always has a solution, within ``a_max``; the agent takes the nearest
+command to ``û_i`` that does at least what braking would do for every neighbour, and still meets every row
+braking meets. It needs nothing but the agent's own velocity, so ``swarm`` and ``edges`` give the same
+command. The earlier fallback, an L1-penalized slack solved by OSQP, compromised between opposite rows and
+let the squeezed agents keep closing (``stress-antipodal-64-v3``: 122 pair-periods below Rs in 5 of 10
+seeds, docs/design.md §7); counted as ``safety_capped`` (and in ``safety_infeasible``). An agent whose rows
+have a solution but none within ``a_max`` (a pair already inside its margin) gets the shortest solution
+scaled to ``a_max`` (``safety_infeasible``).
 
 The layer is the last step that shapes the command: a projection longer than ``a_max`` is brought back
-within it along the segment to the shortest command that meets the rows (:meth:`BrakingBarrier._within_a_max`),
-so Eq. 36's norm clip after it never undoes a row.
+within it along the segment to the shortest command that meets the rows, so Eq. 36's norm clip after it
+never undoes a row. ``swarm`` (the simulator) and ``edges`` (one agent over MQTT, with the neighbour states
+it received) build the same rows and give the same commands.
 
 Barrier range: a pair whose speeds are ``|v_i|, |v_j|`` can close at most at ``w = |v_i| + |v_j| + 2
 a_max T`` during the next period; it needs a row iff ``d ≤ Rs + w (t_lag + T) + ½ a_c t_lag² + (w + a_c
@@ -51,12 +66,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from encircle.control.avoidance import coincident_direction
 from encircle.control.filters import AvoidanceFilter
-from encircle.control.safety.allocation import budget_scale
-from encircle.control.safety.project import project_agents
+from encircle.control.safety.project import safe_commands
 
 
 @dataclass(frozen=True)
@@ -70,10 +84,16 @@ class BarrierParams:
     period: float
     a_max: float
     gamma: float = 3.0  # 1/s, ḣ ≥ −γ h
-    slack_weight: float = 1e3
     min_gap: float = 0.02  # m, g0: below it φ is linear (see the module docstring)
     tol: float = 1e-9
     lag_accel: float | None = None  # m/s², a_c: relative closing acceleration assumed during the lag; None: 2 a_max
+    backup_accel: float | None = None  # m/s², a_bk: the backup's braking; None: min(a_max, 2 a_brake)
+
+    @property
+    def a_backup(self) -> float:
+        """``a_bk``: the deceleration of the backup command (module docstring); by default the whole braking
+        acceleration the vehicle gives (``a_brake`` is the half of it each agent reserves), at most ``a_max``."""
+        return min(self.a_max, 2.0 * self.a_brake) if self.backup_accel is None else self.backup_accel
 
     @property
     def a_lag(self) -> float:
@@ -83,6 +103,17 @@ class BarrierParams:
     def __post_init__(self) -> None:
         if not (self.Rs > 0 and self.a_brake > 0 and self.lag >= 0 and self.period > 0 and self.a_max > 0 and self.gamma > 0):
             raise ValueError(f"invalid barrier parameters {self}")
+        if not 0 < self.a_backup <= self.a_max:
+            raise ValueError(f"backup_accel must be in (0, a_max]: {self}")
+
+
+def backup_command(vel: np.ndarray, prm: BarrierParams) -> np.ndarray:
+    """``u_b (M, 3)``: the backup command of agents with velocities ``vel (M, 3)`` — decelerate at ``a_bk``
+    along the own velocity, ``−a_bk v / max(|v|, a_bk T)`` (an agent slower than ``a_bk T`` stops within the
+    period). ``|u_b| ≤ a_bk ≤ a_max``; it needs nothing but the agent's own velocity."""
+    a = prm.a_backup
+    s = np.sqrt(np.einsum("ij,ij->i", vel, vel))
+    return -a * vel / np.maximum(s, a * prm.period)[:, None]
 
 
 def barrier_range(w, prm: BarrierParams):
@@ -93,23 +124,25 @@ def barrier_range(w, prm: BarrierParams):
 
 
 def barrier_rows(
-    dp: np.ndarray, dv: np.ndarray, prm: BarrierParams, id_sign: np.ndarray | None = None
+    dp: np.ndarray,
+    dv: np.ndarray,
+    prm: BarrierParams,
+    id_sign: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows ``n · u_i ≥ b`` for edges with ``Δp = p_i − p_j``, ``Δv = v_i − v_j`` ``(E, 3)``: ``(n, b, h)``.
-    ``id_sign (E,)``: ``sign(id_i − id_j)`` where the indices are known; it only matters for a pair at rest on
-    each other (``Δp = Δv = 0``), which is pushed apart along x, the higher index towards +x, the lower
-    towards −x, as the Hooke filter does (:func:`encircle.control.avoidance.coincident_direction`); without
-    it both would get +x and move together."""
+    """Rows ``n · u_i ≥ b`` for edges with ``Δp = p_i − p_j``, ``Δv = v_i − v_j`` ``(E, 3)``: ``(n, b, h)``,
+    each agent taking half of the pair's constraint (``b = ½ lb``). ``id_sign (E,)``: ``sign(id_i − id_j)`` where the indices are known; it only
+    matters for a pair at rest on each other (``Δp = Δv = 0``), which is pushed apart along x, the higher
+    index towards +x, the lower towards −x, by the Hooke filter's rule
+    (:func:`encircle.control.avoidance.coincident_direction`); without it both would get +x."""
     d = np.sqrt(np.einsum("ij,ij->i", dp, dp))
     d_safe = np.maximum(d, 1e-9)
     n = dp / d_safe[:, None]
     zero = d == 0.0
-    if zero.any():  # coincident: push along the relative velocity, else along ±x by the indices (odd in the pair)
-        sv = np.sqrt(np.einsum("ij,ij->i", dv[zero], dv[zero]))
-        sx = np.ones(int(zero.sum())) if id_sign is None else np.where(np.asarray(id_sign)[zero] >= 0, 1.0, -1.0)
-        fallback = sx[:, None] * np.array([1.0, 0.0, 0.0])
-        nz = np.where(sv[:, None] > 0, dv[zero] / np.maximum(sv, 1e-300)[:, None], fallback)
-        n[zero] = nz
+    for k in np.flatnonzero(zero):  # coincident (rare): along Δv, else ±x by the indices (odd in the pair)
+        w = dv[k]
+        sg = 0 if id_sign is None else int(np.sign(id_sign[k]))
+        nx, ny, nz, resolved = coincident_direction(float(w[0]), float(w[1]), float(w[2]), float(np.sqrt(w @ w)), sg)
+        n[k] = (nx, ny, nz) if resolved else (1.0, 0.0, 0.0)
     ddot = np.einsum("ij,ij->i", n, dv)
     t, ac = prm.lag, prm.a_lag
     g = d + ddot * t - 0.5 * ac * t * t - prm.Rs  # the gap when the command takes effect (worst case)
@@ -133,7 +166,8 @@ class BrakingBarrier(AvoidanceFilter):
     ``pairs_within(pos, radius) -> (P, 2)`` finds the candidate pairs of ``swarm`` (a k-d tree by
     default; the simulator's numba path passes its compiled search). Counters (``metrics.json`` under
     ``avoidance``): ``safety_interventions`` (agent-periods whose command it changed), ``safety_infeasible``
-    (agent-periods in which no command met every row, or none within ``a_max``: a slack was used, or the clip), ``safety_rows`` (rows built)."""
+    (agent-periods in which no command within ``a_max`` met every row), ``safety_capped`` (those of them whose rows
+    contradicted each other: capped at the backup command) and ``safety_rows`` (rows built)."""
 
     name = "braking-barrier"
 
@@ -141,24 +175,31 @@ class BrakingBarrier(AvoidanceFilter):
         self,
         prm: BarrierParams,
         pairs_within: Callable[[np.ndarray, float], np.ndarray] | None = None,
-        project: Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]] = project_agents,
+        safe: Callable[..., tuple[np.ndarray, np.ndarray]] = safe_commands,
         rows_kernel: Callable[..., tuple] | None = None,
     ):
         self.prm = prm
         self._pairs_within = pairs_within
-        self._project = project
+        self._safe = safe
         self._rows_kernel = rows_kernel
         # compile (or load from numba's cache) now, not at the first intervention: an agent process in
         # lockstep must not stall mid-mission
-        project(np.zeros((1, 3)), np.array([0, 1], dtype=np.int64), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), prm.tol)
+        one = np.array([[1.0, 0.0, 0.0]])
+        safe(np.zeros((1, 3)), np.array([0, 1], dtype=np.int64), one, np.array([1.0]), one, prm.a_max, prm.tol)
         self.sensing_range = float(barrier_range(0.0, prm))  # grows with the speeds; see barrier_range
         self.interventions = 0
         self.infeasible = 0
+        self.capped = 0
         self.rows = 0
         self.last_min_h = np.inf
 
     def counters(self) -> dict[str, int]:
-        return {"safety_interventions": self.interventions, "safety_infeasible": self.infeasible, "safety_rows": self.rows}
+        return {
+            "safety_interventions": self.interventions,
+            "safety_infeasible": self.infeasible,
+            "safety_capped": self.capped,
+            "safety_rows": self.rows,
+        }
 
     # ------------------------------------------------------------------------------------------ entry points
     def swarm(self, u_nom, pos, vel):
@@ -172,13 +213,12 @@ class BrakingBarrier(AvoidanceFilter):
             u = np.array(u_nom, dtype=float, copy=True)
             p = self.prm
             active, offsets, n, b, n_rows, min_h = self._rows_kernel(
-                np.ascontiguousarray(pos), np.ascontiguousarray(vel), np.ascontiguousarray(u), radius,
-                p.Rs, p.a_brake, p.lag, p.period, p.a_max, p.a_lag, p.gamma, p.min_gap, p.tol,
+                np.ascontiguousarray(pos), np.ascontiguousarray(vel), np.ascontiguousarray(u), radius, p.Rs, p.a_brake, p.lag, p.period, p.a_max, p.a_lag, p.gamma, p.min_gap, p.tol,
             )  # fmt: skip
             if n_rows:
                 self.rows += int(n_rows)
                 self.last_min_h = float(min_h)
-            return self._project_active(u, active, offsets, n, b)
+            return self._project_active(u, active, offsets, n, b, backup_command(vel[active], p))
         if self._pairs_within is not None:
             pairs = np.asarray(self._pairs_within(pos, radius), dtype=np.intp).reshape(-1, 2)
         else:
@@ -210,8 +250,8 @@ class BrakingBarrier(AvoidanceFilter):
         keep = dist <= barrier_range(w, prm)
         if not keep.any():
             return u
-        recv, dp = recv[keep], dp[keep]
-        n, b, h = barrier_rows(dp, own_vel[recv] - nb_vel[keep], prm, None if id_sign is None else id_sign[keep])
+        recv, dp, nb_vel = recv[keep], dp[keep], nb_vel[keep]
+        n, b, h = barrier_rows(dp, own_vel[recv] - nb_vel, prm, None if id_sign is None else id_sign[keep])
         self.rows += len(recv)
         self.last_min_h = float(h.min())
         slack = np.einsum("ij,ij->i", n, u[recv]) - b
@@ -225,82 +265,27 @@ class BrakingBarrier(AvoidanceFilter):
         sel = sel[np.argsort(recv[sel], kind="stable")]
         row_agent = np.searchsorted(active, recv[sel])
         offsets = np.searchsorted(row_agent, np.arange(len(active) + 1))
-        return self._project_active(u, active, offsets.astype(np.int64), n[sel], b[sel])
+        return self._project_active(u, active, offsets.astype(np.int64), n[sel], b[sel], backup_command(own_vel[active], prm))
 
-    def _project_active(self, u, active, offsets, n, b):
+    def _project_active(self, u, active, offsets, n, b, ub):
         """``u`` with the agents ``active`` (those with a violated row; their rows ``n[offsets[a]:offsets[a +
-        1]]``, ``b``) projected onto their rows: exactly, else the L1-penalized QP, then within ``a_max``."""
+        1]]``, ``b``; their backup commands ``ub (A, 3)``) projected onto their rows exactly, then within
+        ``a_max``; an agent whose rows contradict each other gets its rows capped at its backup command,
+        ``b_k ← min(b_k, n_k · u_b)``, which meets every one of them (``safety_capped``); one whose rows no
+        command within ``a_max`` meets gets the shortest solution scaled to ``a_max``; both are counted in
+        ``safety_infeasible`` (module docstring; :func:`~encircle.control.safety.project.safe_commands`,
+        compiled where numba is installed)."""
         if len(active) == 0:
             return u
-        prm = self.prm
-        n, b = np.ascontiguousarray(n), np.ascontiguousarray(b)
-        u_act, ok, _ = self._project(np.ascontiguousarray(u[active]), offsets, n, b, prm.tol)
-        if not ok.all():  # rows that contradict each other: the L1-penalized QP (OSQP) for those agents
-            hard = np.flatnonzero(~ok)
-            row_agent = np.repeat(np.arange(len(active)), np.diff(offsets))
-            rows = np.isin(row_agent, hard)
-            u_hard, used_slack = _solve_blocks(u[active[hard]], np.searchsorted(hard, row_agent[rows]), n[rows], b[rows], prm)
-            u_act[hard] = u_hard
-            self.infeasible += int(used_slack.sum())
-        u_act = self._within_a_max(u_act, ok, offsets, n, b)
+        u_act, status = self._safe(
+            np.ascontiguousarray(u[active]), offsets, np.ascontiguousarray(n), np.ascontiguousarray(b),
+            np.ascontiguousarray(ub), self.prm.a_max, self.prm.tol,
+        )  # fmt: skip
+        self.infeasible += int(np.count_nonzero(status))
+        self.capped += int(np.count_nonzero(status == 1))
         u[active] = u_act
         self.interventions += len(active)
         return u
-
-    def _within_a_max(self, u_act, ok, offsets, n, b):
-        """The barrier's command within the acceleration cap, so that nothing after the layer re-clips it
-        (Eq. 36's step clips the norm to ``a_max``, which could undo a row). For an agent whose projection
-        ``u*`` is longer than ``a_max``: ``u0``, the shortest command meeting its rows (the projection of
-        0); if ``|u0| ≤ a_max`` the point of the segment ``[u0, u*]`` (inside the rows: both ends are) on
-        the sphere ``|u| = a_max``, else ``u0`` (no command within the cap meets every row: counted in
-        ``safety_infeasible``, the caller clips it)."""
-        a_max = self.prm.a_max
-        over = np.flatnonzero(ok & (np.einsum("ij,ij->i", u_act, u_act) > (a_max * (1.0 + 1e-9)) ** 2))
-        if len(over) == 0:
-            return u_act
-        lo, hi = offsets[over], offsets[over + 1]
-        cnt = hi - lo
-        rows = np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(cnt.sum())
-        offs = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
-        u0, ok0, _ = self._project(
-            np.zeros((len(over), 3)), offs, np.ascontiguousarray(n[rows]), np.ascontiguousarray(b[rows]), self.prm.tol
-        )
-        fits = ok0 & (np.einsum("ij,ij->i", u0, u0) <= a_max * a_max)
-        seg = u_act[over] - u0
-        lam = budget_scale(np.where(fits[:, None], u0, 0.0), seg, a_max)
-        out = u_act.copy()
-        out[over] = np.where(fits[:, None], u0 + lam[:, None] * seg, u0)
-        self.infeasible += int((~fits).sum())
-        return out
-
-
-def _solve_blocks(u_hat: np.ndarray, row_agent: np.ndarray, n: np.ndarray, b: np.ndarray, prm: BarrierParams):
-    """``min Σ_a |u_a − û_a|² + 2 w Σ_k s_k`` s.t. ``n_k · u_{a(k)} + s_k ≥ b_k``, ``s_k ≥ 0``: one block per
-    agent, stacked into one sparse OSQP problem. Returns ``(u (A, 3), slack used per agent (A,) bool)``."""
-    import osqp
-
-    A_n, K = len(u_hat), len(b)
-    nv = 3 * A_n + K
-    P = sp.diags(np.concatenate([np.ones(3 * A_n), np.zeros(K)]), format="csc")
-    q = np.concatenate([-u_hat.ravel(), np.full(K, prm.slack_weight)])
-    rows = np.concatenate([np.repeat(np.arange(K), 3), np.arange(K), K + np.arange(K)])
-    cols = np.concatenate([(3 * row_agent[:, None] + np.arange(3)).ravel(), 3 * A_n + np.arange(K), 3 * A_n + np.arange(K)])
-    vals = np.concatenate([n.ravel(), np.ones(K), np.ones(K)])
-    A = sp.csc_matrix((vals, (rows, cols)), shape=(2 * K, nv))
-    lo = np.concatenate([b, np.zeros(K)])
-    hi = np.full(2 * K, np.inf)
-    new_api = int(str(osqp.__version__).split(".")[0]) >= 1
-    polish = {"polishing": True} if new_api else {"polish": True}
-    prob = osqp.OSQP()
-    prob.setup(P, q, A, lo, hi, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iter=4000, **polish)
-    res = prob.solve(raise_error=False) if new_api else prob.solve()
-    x = np.asarray(res.x, dtype=float)
-    if x.shape != (nv,) or not np.all(np.isfinite(x)):
-        return u_hat.copy(), np.ones(A_n, dtype=bool)  # the solver failed: keep the command, count it
-    s = x[3 * A_n :]
-    used = np.zeros(A_n, dtype=bool)
-    np.logical_or.at(used, row_agent, s > 1e-6)
-    return x[: 3 * A_n].reshape(A_n, 3), used
 
 
 def make_braking_barrier(
