@@ -54,6 +54,24 @@ def test_priority_keeps_the_avoidance_part_and_the_paper_where_nobody_pushes(t, 
     assert np.all(np.linalg.norm(U[pushed], axis=1) <= 6.0 * (1 + 1e-9))
 
 
+@pytest.mark.parametrize("cap", [None, 1.2, 3.0])
+@pytest.mark.parametrize("cap_the_sum", [False, True])
+def test_compiled_priority_allocation_equals_numpy(cap, cap_the_sum):
+    """The compiled allocation (one pass per agent) gives the numpy reference's commands and limit flags."""
+    from encircle.control.safety.allocation import HAVE_NUMBA, priority_accel_np
+
+    if not HAVE_NUMBA:
+        pytest.skip("numba not installed: priority_accel is the numpy reference")
+    rng = np.random.default_rng(7)
+    t, a, vel = rng.normal(0, 4, (500, 3)), rng.normal(0, 4, (500, 3)), rng.normal(0, 2, (500, 3))
+    a[::3] = 0.0
+    U, lim = priority_accel(t, a, vel, 6.0, 0.05, cap, cap_the_sum)
+    U_ref, lim_ref = priority_accel_np(t, a, vel, 6.0, 0.05, cap, cap_the_sum)
+    np.testing.assert_allclose(U, U_ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(lim, lim_ref)
+    assert 0 < lim.sum() < len(lim)
+
+
 def test_speed_cap_does_not_cancel_a_separating_push():
     # at the cap, moving east; a neighbour ahead pushes west-east? here: pushes further east (away from one behind)
     vel = np.array([[1.2, 0.0, 0.0]])

@@ -1,14 +1,17 @@
 """Exact projection of a 3-D command onto the half-spaces of one agent's barrier rows.
 
 ``min |u − û|²  s.t.  n_k · u ≥ b_k`` (k = 1..K) in R³ has its optimum on the intersection of at most
-3 active rows. :func:`project_agent` finds it exactly by an outer loop on a working set ``V`` (the
-rows û violates, then the rows each tentative solution violates): the projection onto the rows of
-``V`` is found by trying every subset of 1 to 3 rows of ``V`` (closed form: ``u = û + Nᵀλ``,
-``(N Nᵀ) λ = b − N û``) and keeping the nearest point that meets all of ``V``; if it meets every row
-it is the optimum (the feasible set of all rows lies inside that of ``V``), else the rows it violates
-join ``V``. ``V`` only grows, so the loop ends; in practice after one or two rounds with a handful of
-rows. If no subset of ``V`` gives a point meeting ``V`` (the rows contradict each other: the agent is
-squeezed from opposite sides) it reports failure and the caller falls back to the penalized QP.
+3 active rows. :func:`project_agent` finds it exactly by an outer loop on a working set ``V``: the
+row most violated at the current point joins ``V`` and the point becomes the projection onto the rows of
+``V``, found by trying the subsets of 1 to 3 rows of ``V`` (closed form: ``u = û + Nᵀλ``, ``(N Nᵀ) λ =
+b − N û``, ``λ ≥ 0``) and keeping the nearest point that meets all of ``V``; when it meets every row it is
+the optimum (the feasible set of all rows lies inside that of ``V``). Only the subsets that contain the
+row just added are tried: the projection onto ``V`` has it active, since the previous point — the
+projection onto the rest of ``V`` — violates it (every subset is tried where none of those works, which
+only happens with several rows through one point). ``V`` only grows, so the loop ends; in practice after
+one to three rounds. If no subset of ``V`` gives a point meeting ``V`` (the rows contradict each other:
+the agent is squeezed from opposite sides) it reports failure; :func:`safe_commands` then caps the rows
+at the backup command.
 
 Scalar loops over small arrays on purpose: where numba is installed (the ``fast`` extra) these
 functions are compiled (``cache=True``: once per environment, then loaded from ``__pycache__``); without
@@ -98,58 +101,75 @@ def _meets(u, N, B, rows, nrows, tol):
 
 
 @_jit
-def _project_rows(uh, N, B, tol, out, inV, V, g, r, idx, cand, best):
-    """:func:`project_agent` with its work arrays passed in (``inV``, ``V`` of length ≥ K; ``g`` 3×3; ``r``,
-    ``cand``, ``best`` (3,); ``idx`` (3,) int): no allocation per call."""
-    K = len(B)
-    out[0], out[1], out[2] = uh[0], uh[1], uh[2]
-    nV = 0
-    for k in range(K):
-        viol = N[k, 0] * uh[0] + N[k, 1] * uh[1] + N[k, 2] * uh[2] < B[k] - tol * (1.0 + abs(B[k]))
-        inV[k] = viol
-        if viol:
-            V[nV] = k
-            nV += 1
-    if nV == 0:
-        return True, True
-    for _ in range(K + 1):
-        best_d = np.inf
-        for a in range(nV):
-            idx[0] = V[a]
-            if _candidate(uh, N, B, idx, 1, g, r, cand) and _meets(cand, N, B, V, nV, tol):
+def _nearest_on(uh, N, B, V, nV, first, tol, g, r, idx, cand, best):
+    """The nearest point to ``uh`` among the candidates of the subsets of 1 to 3 rows of ``V[:nV]`` that
+    contain ``V[first]`` if ``first ≥ 0`` (every subset if ``first < 0``) and meet every row of ``V``, into
+    ``best``; returns its squared distance (``inf``: none)."""
+    best_d = np.inf
+    for a in range(nV):
+        if first >= 0 and a != first:
+            continue
+        idx[0] = V[a]
+        if _candidate(uh, N, B, idx, 1, g, r, cand) and _meets(cand, N, B, V, nV, tol):
+            d = (cand[0] - uh[0]) ** 2 + (cand[1] - uh[1]) ** 2 + (cand[2] - uh[2]) ** 2
+            if d < best_d:
+                best_d = d
+                best[0], best[1], best[2] = cand[0], cand[1], cand[2]
+        for b in range(nV):
+            if b == a or (first < 0 and b < a):
+                continue
+            idx[0], idx[1] = V[a], V[b]
+            if _candidate(uh, N, B, idx, 2, g, r, cand) and _meets(cand, N, B, V, nV, tol):
                 d = (cand[0] - uh[0]) ** 2 + (cand[1] - uh[1]) ** 2 + (cand[2] - uh[2]) ** 2
                 if d < best_d:
                     best_d = d
                     best[0], best[1], best[2] = cand[0], cand[1], cand[2]
-            for b in range(a + 1, nV):
-                idx[1] = V[b]
-                if _candidate(uh, N, B, idx, 2, g, r, cand) and _meets(cand, N, B, V, nV, tol):
+            for c in range(b + 1, nV):
+                if c == a:
+                    continue
+                idx[0], idx[1], idx[2] = V[a], V[b], V[c]
+                if _candidate(uh, N, B, idx, 3, g, r, cand) and _meets(cand, N, B, V, nV, tol):
                     d = (cand[0] - uh[0]) ** 2 + (cand[1] - uh[1]) ** 2 + (cand[2] - uh[2]) ** 2
                     if d < best_d:
                         best_d = d
                         best[0], best[1], best[2] = cand[0], cand[1], cand[2]
-                for c in range(b + 1, nV):
-                    idx[2] = V[c]
-                    if _candidate(uh, N, B, idx, 3, g, r, cand) and _meets(cand, N, B, V, nV, tol):
-                        d = (cand[0] - uh[0]) ** 2 + (cand[1] - uh[1]) ** 2 + (cand[2] - uh[2]) ** 2
-                        if d < best_d:
-                            best_d = d
-                            best[0], best[1], best[2] = cand[0], cand[1], cand[2]
-                idx[1] = V[b]
-            idx[0] = V[a]
-        if best_d == np.inf:
-            return False, False
-        added = 0
+    return best_d
+
+
+@_jit
+def _project_rows(uh, N, B, tol, out, inV, V, g, r, idx, cand, best):
+    """:func:`project_agent` with its work arrays passed in (``inV``, ``V`` of length ≥ K; ``g`` 3×3; ``r``,
+    ``cand``, ``best`` (3,); ``idx`` (3,) int): no allocation per call (module docstring)."""
+    K = len(B)
+    out[0], out[1], out[2] = uh[0], uh[1], uh[2]
+    for k in range(K):
+        inV[k] = False
+    nV = 0
+    x0, x1, x2 = uh[0], uh[1], uh[2]
+    for _ in range(K):
+        worst, kw = 0.0, -1  # the most violated row at the current point (scaled like the tolerance)
         for k in range(K):
-            if not inV[k] and N[k, 0] * best[0] + N[k, 1] * best[1] + N[k, 2] * best[2] < B[k] - tol * (1.0 + abs(B[k])):
-                inV[k] = True
-                V[nV] = k
-                nV += 1
-                added += 1
-        if added == 0:
-            out[0], out[1], out[2] = best[0], best[1], best[2]
+            if inV[k]:
+                continue
+            e = (B[k] - (N[k, 0] * x0 + N[k, 1] * x1 + N[k, 2] * x2)) - tol * (1.0 + abs(B[k]))
+            if e > worst:
+                worst, kw = e, k
+        if kw < 0:
+            if nV == 0:
+                return True, True
+            out[0], out[1], out[2] = x0, x1, x2
             return True, False
-    return False, False
+        inV[kw] = True
+        V[nV] = kw
+        nV += 1
+        # the projection onto the rows of V has the new row active (the previous point violates it)
+        if _nearest_on(uh, N, B, V, nV, nV - 1, tol, g, r, idx, cand, best) == np.inf:
+            # only in degenerate cases (several rows through one point): every subset
+            if _nearest_on(uh, N, B, V, nV, -1, tol, g, r, idx, cand, best) == np.inf:
+                return False, False
+        x0, x1, x2 = best[0], best[1], best[2]
+    out[0], out[1], out[2] = x0, x1, x2
+    return True, False
 
 
 @_jit
