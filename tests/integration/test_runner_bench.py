@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -36,6 +37,10 @@ def test_runner_bench_rows_and_files(tmp_path):
         assert parts == pytest.approx(r["simulate_per_sim_s"], rel=1e-9) and r["rest_per_sim_s"] > 0
         assert r["simulate_over_kernel"] == pytest.approx(r["simulate_s"] / (r["kernel_per_sim_s"] * r["duration_s"]))
         assert r["simulate_over_in_run_kernels"] == pytest.approx(r["simulate_s"] / (r["control_s"] + r["vehicle_s"]))
+        # the default law's run is also set against the harness with the same law (the safety layer after it)
+        assert r["simulate_over_same_law_kernel"] == pytest.approx(
+            r["simulate_s"] / (r["same_law_kernel_per_sim_s"] * r["duration_s"])
+        )
         # the simulator's thread is part of the process (the two clocks are read a few µs apart: a margin)
         assert 0 < r["simulate_main_cpu_s"] <= r["simulate_cpu_s"] + 1e-3
     assert a["cli_outputs"] and a["cli_s"] > a["cli_simulate_s"] > 0 and a["cli_peak_rss_mb"] > 50
@@ -59,3 +64,23 @@ def test_cli_bench_runner_writes_the_table(tmp_path):
     assert r.exit_code == 0, r.output
     rows = json.loads((tmp_path / "runner.json").read_text())["rows"]
     assert [x["N"] for x in rows] == [20] and "cli_s" not in rows[0] and "| 20 (1) |" in r.output
+
+
+def test_the_default_law_harness_runs_the_safety_layer():
+    """``kernel_only(law="default")`` times the harness's law with the braking barrier after it: on the
+    harness's swarm (close pairs at 1.5-2.1 m, random velocities) the layer changes some commands."""
+    from encircle.config.scenario import load_scenario_dict
+    from encircle.control.avoidance import HookeParams
+    from encircle.experiments import bench as B
+    from encircle.sim.avoidance import make_safety_filter
+
+    sw = B.bench_swarm(400)
+    safety = make_safety_filter(load_scenario_dict(swarm_scenario(20, duration_s=1.0, law="default")))
+    assert safety is not None
+    plain, safe = B.NumbaPath(sw, HookeParams()), B.NumbaPath(sw, HookeParams(), safety=safety)
+    assert safe.control.safety is safety and safe.cfg.safety == "braking-barrier" and plain.cfg.safety == "none"
+    a = plain.law(sw.state.pos, sw.state.vel)
+    b = safe.law(sw.state.pos, sw.state.vel)
+    changed = ~np.isclose(a.thrust, b.thrust) | ~np.isclose(a.roll, b.roll) | ~np.isclose(a.pitch, b.pitch)
+    assert 0 < changed.sum() < len(changed)
+    assert RB.kernel_only(60, 1, 0.05, law="default")[0] > 0

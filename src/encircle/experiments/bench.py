@@ -200,13 +200,19 @@ class NumbaPath(NumpyPath):
 
     name = "numba"
 
-    def __init__(self, sw, prm, v_cap=1.2):
+    def __init__(self, sw, prm, v_cap=1.2, safety=None):
+        """``safety``: a safety filter (``sim/avoidance.py`` ``make_safety_filter``) run after the avoidance
+        with the priority allocation, as ``command_step`` does with ``avoidance.safety: braking-barrier``."""
+        from dataclasses import replace
+
         from encircle.kernels import FastHookeFilter, FastRigidBody, VerletPairs, fast_finalize, fast_nominal_command
 
         super().__init__(sw, prm, v_cap)
         self.filter = FastHookeFilter(prm, 1.0)
         self.vehicle = FastRigidBody(RigidBodyParams())
-        self.control = ControlLaw(self.cfg, self.filter, fast_nominal_command, fast_finalize)
+        if safety is not None:
+            self.cfg = replace(self.cfg, safety="braking-barrier")
+        self.control = ControlLaw(self.cfg, self.filter, fast_nominal_command, fast_finalize, safety=safety)
         self.pair_list = VerletPairs(prm.Rc)  # its own list: the pair timing pays its own rebuilds
 
     def pair_force(self, pos, vel):

@@ -6,7 +6,9 @@ kernels, rigid body, a moving target per group) it measures, in this order and i
 
 * **kernels alone** — the bench harness's full period (law + rigid body, :func:`encircle.experiments.bench.time_path`)
   on the synthetic swarm of the same N, with 1 thread and with every thread numba has (medians; the mean
-  with every thread × the run's periods is the floor a run could reach);
+  with every thread × the run's periods is the floor a run could reach); the harness's law is the
+  paper's, so with the default law (safety layer) the run is also set against the **same law's kernels
+  alone**: the harness with the braking barrier after its law (``kernel_only(law="default")``);
 * **simulate()** — the whole run through :func:`encircle.sim.runner.simulate` (scenario built and
   validated beforehand, kernels compiled), with its own breakdown (control law, vehicle model, distance
   check, the rest) from ``SimResult.extra["timing_s"]``;
@@ -44,17 +46,28 @@ def _threads() -> int:
     return int(numba.get_num_threads())
 
 
-def kernel_only(n: int, threads: int, budget_s: float = 3.0) -> tuple[float, float]:
-    """Median and mean full period (law + rigid body) of the bench harness at N with ``threads`` numba threads (s)."""
+def kernel_only(n: int, threads: int, budget_s: float = 3.0, law: str = "paper") -> tuple[float, float]:
+    """Median and mean full period (law + rigid body) of the bench harness at N with ``threads`` numba threads (s).
+
+    ``law="default"``: the harness's law with the scenarios' safety layer after it (the braking barrier of
+    :func:`~encircle.experiments.swarm_scenario.swarm_scenario`'s default law, its numba row kernel and
+    per-agent solver, the priority allocation) — the kernels of the law a default run flies."""
     import numba
 
     from encircle.control.avoidance import HookeParams
     from encircle.experiments import bench as B
 
+    safety = None
+    if law == "default":
+        from encircle.config.scenario import load_scenario_dict
+        from encircle.experiments.swarm_scenario import swarm_scenario
+        from encircle.sim.avoidance import make_safety_filter
+
+        safety = make_safety_filter(load_scenario_dict(swarm_scenario(min(n, 20), duration_s=1.0, law="default")))
     old = numba.get_num_threads()
     numba.set_num_threads(threads)
     try:
-        r = B.time_path(B.NumbaPath(B.bench_swarm(n), HookeParams()), 30, budget_s)
+        r = B.time_path(B.NumbaPath(B.bench_swarm(n), HookeParams(), safety=safety), 30, budget_s)
     finally:
         numba.set_num_threads(old)
     return float(r["full_s"]), float(r["full_mean_s"])
@@ -208,6 +221,10 @@ def run_runner_bench(
         row: dict = {"N": n, "groups": max(1, n // 20), "duration_s": duration_s, "threads": threads}
         (k1, _), (kt, kt_mean) = kernel_only(n, 1, budget_s), kernel_only(n, threads, budget_s)
         row.update({"kernel_1t_ms": 1e3 * k1, f"kernel_{threads}t_ms": 1e3 * kt, "threads_speedup": k1 / kt})
+        if law == "default":  # the same law's kernels: the harness with the safety layer (kernel_only)
+            _, kl_mean = kernel_only(n, threads, budget_s, law="default")
+        else:
+            kl_mean = kt_mean
         s = time_simulate(n, duration_s, threads, law)
         K = s["periods"]
         rest = s["simulate_s"] - s["control_s"] - s["vehicle_s"] - s["distance_s"]
@@ -217,6 +234,8 @@ def run_runner_bench(
                 "simulate_per_sim_s": s["simulate_s"] / duration_s,
                 "kernel_per_sim_s": kt_mean * K / duration_s,
                 "simulate_over_kernel": s["simulate_s"] / (kt_mean * K),
+                "same_law_kernel_per_sim_s": kl_mean * K / duration_s,
+                "simulate_over_same_law_kernel": s["simulate_s"] / (kl_mean * K),
                 "simulate_over_in_run_kernels": s["simulate_s"] / (s["control_s"] + s["vehicle_s"]),
                 "in_run_kernels_per_sim_s": (s["control_s"] + s["vehicle_s"]) / duration_s,
                 "distance_per_sim_s": s["distance_s"] / duration_s,
@@ -250,6 +269,8 @@ def format_runner_row(r: dict) -> str:
         f"{r.get('simulate_cpu_s', float('nan')) / r['duration_s']:.3g} s/sim-s all threads, "
         f"{r.get('simulate_main_cpu_s', float('nan')) / r['duration_s']:.3g} the simulator's) | "
         f"kernels alone {r['kernel_per_sim_s']:.4g} s/sim-s → ×{r['simulate_over_kernel']:.2f} "
+        f"(same law's kernels alone {r.get('same_law_kernel_per_sim_s', r['kernel_per_sim_s']):.4g} s/sim-s → "
+        f"×{r.get('simulate_over_same_law_kernel', r['simulate_over_kernel']):.2f}) "
         f"(× its own kernel time {r['simulate_over_in_run_kernels']:.2f}) | "
         f"period {r['kernel_1t_ms']:.3g} ms 1 thread, {r[f'kernel_{t}t_ms']:.3g} ms {t} threads (×{r['threads_speedup']:.2f})"
     )
@@ -273,6 +294,7 @@ def runner_markdown(res: dict) -> str:
         "of which kernels / distance check / rest",
         f"kernels alone ({t} threads)",
         "simulate ÷ kernels alone / ÷ its own kernel time",
+        "same law's kernels alone (÷)",
         "period 1 thread / " + f"{t} threads (×)",
         "encircle run s per sim-s",
         "outputs, peak RSS",
@@ -294,6 +316,8 @@ def runner_markdown(res: dict) -> str:
                     f"{r['in_run_kernels_per_sim_s']:.3g} / {r['distance_per_sim_s']:.3g} / {r['rest_per_sim_s']:.3g}",
                     f"{r['kernel_per_sim_s']:.3g}",
                     f"{r['simulate_over_kernel']:.2f} / {r['simulate_over_in_run_kernels']:.2f}",
+                    f"{r.get('same_law_kernel_per_sim_s', r['kernel_per_sim_s']):.3g} "
+                    f"(×{r.get('simulate_over_same_law_kernel', r['simulate_over_kernel']):.2f})",
                     f"{r['kernel_1t_ms']:.3g} / {r[f'kernel_{t}t_ms']:.3g} ms (×{r['threads_speedup']:.2f})",
                     cli,
                     outs,
