@@ -579,34 +579,6 @@ def hooke_list_kernel_parallel(pos, vel, pairs, Rc, Rs, alpha, beta, form, min_g
     return out, n, ncoinc, nunres
 
 
-@njit(cache=True, inline="always")
-def _pairs_of(s, pos, order, cells, start, my, mask, r2, res, n0, write):
-    """The pairs (i, j) of sorted agent s with the agents after it in the sorted order within ``sqrt(r2)``,
-    in the order :func:`pairs_within_kernel` finds them; written to ``res[n0:]`` when ``write``. Returns how many."""
-    i = order[s]
-    cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
-    n = n0
-    for dx in range(-1, 2):
-        for dy in range(-1, 2):
-            for dz in range(-1, 2):
-                qx, qy, qz = cx + dx, cy + dy, cz + dz
-                k = _key(qx, qy, qz, my, mask)
-                b0 = max(start[k], s + 1)
-                for t in range(b0, start[k + 1]):
-                    if cells[t, 0] != qx or cells[t, 1] != qy or cells[t, 2] != qz:
-                        continue
-                    j = order[t]
-                    ddx = pos[j, 0] - pos[i, 0]
-                    ddy = pos[j, 1] - pos[i, 1]
-                    ddz = pos[j, 2] - pos[i, 2]
-                    if ddx * ddx + ddy * ddy + ddz * ddz <= r2:
-                        if write:
-                            res[n, 0] = min(i, j)
-                            res[n, 1] = max(i, j)
-                        n += 1
-    return n - n0
-
-
 @njit(cache=True, nogil=True)
 def _zeros_int(n):
     return np.zeros(n, dtype=np.int64)
@@ -614,7 +586,9 @@ def _zeros_int(n):
 
 @njit(cache=True, inline="always")
 def _pairs_into(s, pos, order, cells, start, my, mask, r2, res, n0, cap):
-    """:func:`_pairs_of` into ``res[n0:cap]``: the pairs that fit are written, all are counted."""
+    """The pairs (i, j) of sorted agent s with the agents after it in the sorted order within ``sqrt(r2)``,
+    in the order :func:`pairs_within_kernel` finds them, into ``res[n0:cap]``: the pairs that fit are
+    written, all are counted (``cap = n0``: count only). Returns how many."""
     i = order[s]
     cx, cy, cz = cells[s, 0], cells[s, 1], cells[s, 2]
     n = n0
@@ -687,12 +661,12 @@ def _pairs_two_pass(pos, order, cells, start, my, mask, r2):
     counts = _zeros_int(N + 1)  # not np.zeros: a parallel region of its own in a parallel kernel
     dummy = np.empty((1, 2), dtype=np.int64)
     for s in prange(N):
-        counts[s + 1] = _pairs_of(s, pos, order, cells, start, my, mask, r2, dummy, 0, False)
+        counts[s + 1] = _pairs_into(s, pos, order, cells, start, my, mask, r2, dummy, 0, 0)
     for s in range(N):
         counts[s + 1] += counts[s]
     res = np.empty((counts[N], 2), dtype=np.int64)
     for s in prange(N):
-        _pairs_of(s, pos, order, cells, start, my, mask, r2, res, counts[s], True)
+        _pairs_into(s, pos, order, cells, start, my, mask, r2, res, counts[s], res.shape[0])
     return res
 
 
