@@ -476,6 +476,7 @@ def test_sigterm_during_a_run_leaves_nothing(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},  # SIGABRT dumps every thread's stack (a hang's diagnosis)
     )
     try:
         end = time.time() + 60
@@ -484,7 +485,12 @@ def test_sigterm_during_a_run_leaves_nothing(tmp_path):
             time.sleep(0.05)
         time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+        try:
+            rc = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            pytest.fail(f"no exit within 60 s of SIGTERM; the threads' stacks:\n{proc.communicate(timeout=30)[1][-8000:]}")
+        assert rc == 128 + signal.SIGTERM
     finally:
         if proc.poll() is None:
             proc.kill()

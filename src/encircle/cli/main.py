@@ -38,8 +38,25 @@ def _remove_empty(folders: list[Path]) -> None:
             break
 
 
-def _terminated(signum, frame):
-    raise SystemExit(128 + signum)  # unwinds like Ctrl-C: the staged output and disk log are removed
+class _Termination:
+    """SIGTERM as a request, honoured at the run's next check point (a simulated period, an output file
+    written, the end of a phase) as ``SystemExit(128 + signum)``, which unwinds like Ctrl-C: the staged
+    output and the disk log are removed. The handler itself does not raise: an exception raised wherever
+    the main thread happens to be (inside an import, a numba compilation, a lock's acquire/release, a
+    queue shared with a writer thread) can leave a module half-initialised or a lock held and hang the
+    exit. A second SIGTERM before a check point is honoured at once."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise SystemExit(128 + signum)
+        self.signum = signum
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise SystemExit(128 + self.signum)
 
 
 def run_scenario(
@@ -120,15 +137,23 @@ def _run_scenario(
         staging = scratch_dir(out_dir, "log")
         scn = scn.model_copy(update={"log": scn.log.model_copy(update={"dir": str(staging)})})
     ok = False
+    term = _Termination()
     try:
-        prev_term = signal.signal(signal.SIGTERM, _terminated)
+        prev_term = signal.signal(signal.SIGTERM, term)
     except ValueError:  # not the main thread: the default SIGTERM
         prev_term = None
+
+    def advance(task, k: int, n: int | None) -> None:
+        term.check()
+        prog.update(task, completed=k, total=n)
+
     try:
         with _progress() as prog:
             task = prog.add_task(escape(f"simulating {scn.name}"), total=budget.K)
-            res = simulate(scn, progress=lambda k, n: prog.update(task, completed=k))
+            res = simulate(scn, progress=lambda k, n: advance(task, k, budget.K))
+            term.check()
             metrics = compute_metrics(res)
+            term.check()
             do_anim = scn.log.animation if animation is None else animation
             do_plots = scn.log.plots if plots is None else plots
             anim_task = prog.add_task("writing outputs", total=None)
@@ -139,8 +164,9 @@ def _run_scenario(
                     tmp,
                     plots=do_plots,
                     animation=do_anim,
-                    progress=lambda k, n: prog.update(anim_task, completed=k, total=n),
+                    progress=lambda k, n: advance(anim_task, k, n),
                 )
+                term.check()
                 if budget.store == "disk" and staging is not None and staging.exists():
                     (staging / SCRATCH).unlink(missing_ok=True)
                     staging.rename(tmp / "log")

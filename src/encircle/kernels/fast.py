@@ -513,3 +513,14 @@ def _warm_once() -> None:
     fast_gather3(pos[:3], vel[:3], z[:3], idx)
     fast_rotate(pos[:, :2], idx, o[:3], o[:3], o[:3])
     fast_slot_track(pos, pos[:3], idx, z, np.ones(6, bool))
+    # the safety layer (control/safety): its per-agent projection, its row kernel and the priority allocation
+    from encircle.control.safety.allocation import priority_accel
+    from encircle.control.safety.barrier import BarrierParams, BrakingBarrier
+    from encircle.kernels.barrier import barrier_rows_kernel
+
+    close = pos * 0.2  # every pair within the barrier's range: rows are built and projected
+    for rows_kernel in (None, barrier_rows_kernel):
+        bb = BrakingBarrier(BarrierParams(Rs=1.5, a_brake=3.0, lag=0.1, period=0.05, a_max=6.0), rows_kernel=rows_kernel)
+        bb.swarm(np.zeros((6, 3)), close, vel)
+    for v_cap in (None, 1.0):
+        priority_accel(vel, -vel, vel, 6.0, 0.05, v_cap, cap_the_sum=v_cap is not None)
