@@ -18,6 +18,9 @@ Bodies (version 1), total sizes with header and CRC:
     TARGET  (150 B) target_id u16, p_n p_e p_d f64 (m, NED about the swarm's geodetic origin, the
                     ground station), v_n v_e v_d f64 (m/s), covariance of [p_n, p_e, v_n, v_e]
                     as its upper triangle row by row, 10 f64 (c00 c01 c02 c03 c11 c12 c13 c22 c23 c33)
+            (190 B) the same, then the sender's own heading estimate (optional, ``heading`` set):
+                    psi f64 (rad, from north towards east, (−π, π]), psi_dot f64 (rad/s), covariance
+                    of [psi, psi_dot] as var_psi, cov, var_psi_dot f64 (docs/swarm.md "TARGET heading")
     COMMAND (32 B + payload) command_id u32, kind u8 (``CommandKind``), address_kind u8
                     (``AddressKind``), address_id u16 (agent id / group id / 0 for all),
                     target_id u16 (LOCK: the target to lock onto; otherwise NO_TARGET),
@@ -106,6 +109,7 @@ HEADER = struct.Struct("<BBHId")
 CRC = struct.Struct("<I")
 _STATE_BODY = struct.Struct("<6dB")
 _TARGET_BODY = struct.Struct("<H6d10d")
+_TARGET_HEADING = struct.Struct("<5d")  # optional tail of a TARGET body: psi, psi_dot, var_psi, cov, var_psi_dot
 _COMMAND_BODY = struct.Struct("<IBBHHH")
 _ACK_BODY = struct.Struct("<IB")
 _STATUS_BODY = struct.Struct("<BB")
@@ -204,6 +208,9 @@ class TargetEstimateMessage:
     v_ned: tuple[float, float, float]
     #: covariance of [p_n, p_e, v_n, v_e], upper triangle row by row (10 values)
     cov_upper: tuple[float, ...] = (0.0,) * 10
+    #: the sender's own heading estimate of the target, or None (not sent): (ψ rad, ψ̇ rad/s, var ψ,
+    #: cov ψψ̇, var ψ̇), valid at ``timestamp`` like the rest (docs/swarm.md "TARGET heading")
+    heading: tuple[float, float, float, float, float] | None = None
     msg_type = MsgType.TARGET
 
     @property
@@ -232,6 +239,13 @@ class TargetEstimateMessage:
                 full[i][j] = full[j][i] = self.cov_upper[k]
                 k += 1
         return full
+
+    def heading_covariance(self) -> list[list[float]] | None:
+        """The 2x2 covariance of [ψ, ψ̇] (None without a heading)."""
+        if self.heading is None:
+            return None
+        _, _, a, b, c = self.heading
+        return [[a, b], [b, c]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -368,9 +382,15 @@ def encode(msg: Message) -> bytes:
     if isinstance(msg, TargetEstimateMessage):
         if len(msg.cov_upper) != 10:
             raise ValueError("cov_upper must have 10 values")
+        tail = b""
+        if msg.heading is not None:
+            if len(msg.heading) != 5:
+                raise ValueError("heading must have 5 values (psi, psi_dot, var_psi, cov, var_psi_dot)")
+            tail = _TARGET_HEADING.pack(*map(float, msg.heading))
         return _finish(
             _header(MsgType.TARGET, msg.source_id, msg.seq, msg.timestamp)
             + _TARGET_BODY.pack(msg.target_id, *msg.p_ned, *msg.v_ned, *msg.cov_upper)
+            + tail
         )
     if isinstance(msg, CommandMessage):
         payload = b""
@@ -490,6 +510,8 @@ def decode(data: bytes) -> Message:
         if plen > MAX_PAYLOAD:
             raise DecodeError("malformed", f"payload length {plen} > {MAX_PAYLOAD}")
         size += plen
+    if mtype == MsgType.TARGET and n == size + _TARGET_HEADING.size:
+        size = n  # the optional heading tail
     if n != size:
         raise DecodeError("wrong_length", f"{n} bytes, a {mtype.name} message has {size}")
     (crc,) = CRC.unpack_from(data, n - CRC.size)
@@ -505,7 +527,11 @@ def decode(data: bytes) -> Message:
     if mtype == MsgType.TARGET:
         vals = _TARGET_BODY.unpack_from(data, off)
         _finite(vals[1:], "target estimate field")
-        return TargetEstimateMessage(sender, vals[0], seq, ts, tuple(vals[1:4]), tuple(vals[4:7]), tuple(vals[7:17]))
+        heading = None
+        if n == SIZES[MsgType.TARGET] + _TARGET_HEADING.size:
+            heading = _TARGET_HEADING.unpack_from(data, off + _TARGET_BODY.size)
+            _finite(heading, "target heading field")
+        return TargetEstimateMessage(sender, vals[0], seq, ts, tuple(vals[1:4]), tuple(vals[4:7]), tuple(vals[7:17]), heading)
     if mtype == MsgType.COMMAND:
         cid, kind, akind, aid, tid, plen = _COMMAND_BODY.unpack_from(data, off)
         kind = _enum(CommandKind, kind, "command kind")

@@ -9,7 +9,8 @@ rejections per reason. Checks, in order:
    ``wrong_version``, ``bad_topic``, ``malformed``, ``non_finite``);
 3. ranges: |lat| <= 90, |lon| <= 180, altitude within [min_alt_m, max_alt_m], speed <= max_speed_mps,
    optional horizontal distance from the geodetic origin, target position/speed, covariance
-   (non-negative diagonal, |c_ij| <= sqrt(c_ii c_jj), positive semi-definite), command address / kind
+   (non-negative diagonal, |c_ij| <= sqrt(c_ii c_jj), positive semi-definite), a target's optional heading
+   (|psi| <= pi, |psi_dot| <= max_target_turn_rate_rps, its 2x2 covariance as above), command address / kind
    (``out_of_range``);
 4. identity: the sender id in the message equals the topic's, and the authenticated client's where the
    caller knows it; commands must come from the ground station and carry the topic's address
@@ -207,6 +208,7 @@ class MessageValidator:
         *,
         max_speed_mps: float = 20.0,
         max_target_speed_mps: float = 40.0,
+        max_target_turn_rate_rps: float = 5.0,
         min_alt_m: float = -500.0,
         max_alt_m: float = 10_000.0,
         origin: tuple[float, float, float] | None = None,
@@ -224,6 +226,7 @@ class MessageValidator:
         self.swarm = swarm
         self.max_speed_mps = float(max_speed_mps)
         self.max_target_speed_mps = float(max_target_speed_mps)
+        self.max_target_turn_rate_rps = float(max_target_turn_rate_rps)
         self.min_alt_m = float(min_alt_m)
         self.max_alt_m = float(max_alt_m)
         self.origin = origin
@@ -371,7 +374,7 @@ class MessageValidator:
             s = math.sqrt(sum(v * v for v in msg.v_ned))
             if s > self.max_target_speed_mps:
                 return f"target speed {s:.3f} m/s > {self.max_target_speed_mps}"
-            return _covariance_problem(msg.covariance())
+            return _covariance_problem(msg.covariance()) or self._heading_problem(msg)
         if isinstance(msg, CommandMessage):
             if msg.address_kind == AddressKind.ALL and msg.address_id != 0:
                 return "address id must be 0 for ALL"
@@ -379,6 +382,22 @@ class MessageValidator:
                 return f"address id {msg.address_id}"
             if msg.kind == CommandKind.FORMATION and msg.formation is None:
                 return "formation command without a formation"
+        return None
+
+    def _heading_problem(self, msg: TargetEstimateMessage) -> str | None:
+        """The optional heading of a TARGET message: ψ in [−π, π], |ψ̇| at most ``max_target_turn_rate_rps``,
+        its 2x2 covariance positive semi-definite."""
+        if msg.heading is None:
+            return None
+        psi, rate, a, b, c = msg.heading
+        if not abs(psi) <= math.pi + 1e-9:
+            return f"target heading {psi} rad outside [-pi, pi]"
+        if not abs(rate) <= self.max_target_turn_rate_rps:
+            return f"target turn rate {rate:.3f} rad/s > {self.max_target_turn_rate_rps}"
+        if a < 0.0 or c < 0.0:
+            return "heading covariance diagonal is negative"
+        if b * b > a * c * (1 + 1e-9) + 1e-300:
+            return "heading covariance |c01| > sqrt(c00 c11)"
         return None
 
 

@@ -102,6 +102,9 @@ class SourceEstimate:
     x: np.ndarray
     P: np.ndarray
     t_received: float = math.nan
+    #: the source's own heading estimate ``[ψ, ψ̇]`` and its 2×2 covariance, valid at ``t`` (or None)
+    h: np.ndarray | None = None
+    Ph: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -134,6 +137,7 @@ class _Track:
     last_x: np.ndarray = field(default_factory=lambda: np.zeros(4))
     lost_flagged: bool = False
     since: dict[int, float] = field(default_factory=dict)  # per source: since when its current pair feeds the track
+    kept: tuple[int, ...] = ()  # the sources the newest fusion kept (after the consistency test)
 
 
 def predict_cv(x: np.ndarray, P: np.ndarray, dt: float, accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
@@ -337,7 +341,8 @@ class TrackFuser:
                     self.rejected[srcs[i]] = self.rejected.get(srcs[i], 0) + 1
                 xs, Ps, srcs = [xs[i] for i in keep], [Ps[i] for i in keep], [srcs[i] for i in keep]
         x, P = covariance_intersection(xs, Ps)
-        return x, P, tuple(sorted(srcs))
+        tr.kept = tuple(sorted(srcs))
+        return x, P, tr.kept
 
     def estimates(self, t: float) -> list[FusedEstimate]:
         """Every track predicted to ``t`` (lost ones too, flagged); drops tracks silent for ``drop_after_s``."""
@@ -369,6 +374,36 @@ class TrackFuser:
             return None
         age = t - tr.last_t
         return FusedEstimate(tr.id, tr.label, t, f[0], f[1], age, f[2], age > self.cfg.lost_after_s)
+
+    def heading_for_label(self, label: int, t: float, turn_accel_psd: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The fused heading ``([ψ, ψ̇], P (2, 2))`` of the track designated ``label`` at ``t``, from the
+        headings its sources sent (``SourceEstimate.h``): each predicted from its time of validity to ``t``
+        at its own rate (white ψ̈ of density ``turn_accel_psd``, :func:`heading_kf_step`), the sources the
+        position fusion keeps (consistency test) fused by covariance intersection (angles unwrapped about
+        the most certain one). None: no track, lost, or no kept source sent a heading."""
+        tr = self._labelled(label)
+        if tr is None or t - tr.last_t > self.cfg.lost_after_s:
+            return None
+        if self._fuse(tr, t) is None:  # pragma: no cover - a track always has a source
+            return None
+        hs, Ps = [], []
+        for s in tr.kept:
+            e = tr.per_source.get(s)
+            if e is None or e.h is None or e.Ph is None:
+                continue
+            h, P = heading_kf_step(
+                np.asarray(e.h, float), np.asarray(e.Ph, float), max(t - e.t, 0.0), None, math.inf, turn_accel_psd
+            )
+            hs.append(h)
+            Ps.append(P)
+        if not hs:
+            return None
+        ref = hs[int(np.argmin([P[0, 0] for P in Ps]))][0]
+        for h in hs:
+            h[0] = ref + _wrap(float(h[0]) - float(ref))
+        h, P = covariance_intersection(hs, Ps)
+        h[0] = _wrap(float(h[0]))
+        return h, P
 
     def _labelled(self, label: int) -> _Track | None:
         return next((tr for tr in self.tracks.values() if tr.label == label), None)
@@ -463,6 +498,14 @@ class HeadingEstimator:
     def sigma(self) -> float:
         """Standard deviation of ψ (rad; kalman only, ``nan`` otherwise or before the first velocity)."""
         return math.sqrt(max(float(self._Ph[0, 0]), 0.0)) if self._h is not None else math.nan
+
+    def state(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``([ψ, ψ̇], P (2, 2))`` of the kalman method (what a reconnaissance agent sends in its TARGET
+        messages, ``perception.heading.source: message``); None before the first usable velocity or with
+        the lowpass method (no covariance)."""
+        if self._h is None:
+            return None
+        return self._h.copy(), self._Ph.copy()
 
     def update(self, t: float, v: np.ndarray | None, Pv: np.ndarray | None) -> tuple[float, float]:
         """Advance to ``t`` with the velocity estimate ``v (2,)`` and its covariance ``Pv (2, 2)`` valid

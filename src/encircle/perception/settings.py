@@ -229,6 +229,13 @@ class HeadingConfig(_Model):
         "filter are not independent, so each one counts as T/correlation_s of a measurement (its variance × correlation_s/T)",
     )
     tau_s: float = Field(2.0, gt=0.0, le=1e3, description="lowpass: time constant, s (0 < x ≤ 1000)")
+    source: Literal["velocity", "message"] = Field(
+        "velocity",
+        description="distributed runs: velocity: each receiver runs this estimator on its fused velocity; message: each "
+        "reconnaissance agent runs it onboard on its own filter's velocity at every frame and sends (ψ, ψ̇) and their "
+        "covariance in its TARGET messages, the receivers fuse the sources' headings (covariance intersection) predicted "
+        "to the law's time by ψ̇ (falling back to velocity where no source sends one; docs/swarm.md)",
+    )
     min_speed_mps: float = Field(
         0.2, ge=0.0, le=1e3, description="slower than this (or σ_v ≥ |v|): the heading coasts, m/s (0..1000)"
     )

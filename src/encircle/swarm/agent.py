@@ -729,7 +729,11 @@ class Agent:
 
         assert self.fuser is not None
         x = np.array([msg.p_ned[0], msg.p_ned[1], msg.v_ned[0], msg.v_ned[1]], float)
-        self.watch.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
+        h = None if msg.heading is None else np.array(msg.heading[:2], float)
+        Ph = None if msg.heading is None else np.array(msg.heading_covariance(), float)
+        self.watch.add(
+            SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv, h, Ph)
+        )
 
     def _own_target(self) -> int:
         """The scenario target this agent serves: its group's (hunters; a LOCK overrides) or the one its

@@ -430,7 +430,11 @@ class GroundStation:
         from encircle.perception.fusion import SourceEstimate
 
         x = np.array([msg.p_ned[0], msg.p_ned[1], msg.v_ned[0], msg.v_ned[1]], float)
-        self.watch.add(SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv))
+        h = None if msg.heading is None else np.array(msg.heading[:2], float)
+        Ph = None if msg.heading is None else np.array(msg.heading_covariance(), float)
+        self.watch.add(
+            SourceEstimate(msg.source_id, msg.target_id, msg.timestamp, x, np.array(msg.covariance(), float), t_recv, h, Ph)
+        )
         r = self.recon_rx.setdefault(msg.source_id, {"times": deque(maxlen=400), "lat": deque(maxlen=400), "n": 0})
         if not r["times"] or msg.timestamp > r["times"][-1]:
             r["times"].append(msg.timestamp)  # one capture time per processed frame

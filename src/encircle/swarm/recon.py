@@ -151,16 +151,24 @@ class EstimatedTrajectory(Trajectory):
     def heading(self, t: float, last: float | None = None) -> tuple[float, float]:
         """(ψ, ψ̇) of the target from its fused velocity and that velocity's covariance
         (:class:`~encircle.perception.fusion.HeadingEstimator`, the same estimator as the single-process
-        loop's, sim/perception_loop.py); before any usable velocity: ``last`` (or 0), at rest."""
+        loop's, sim/perception_loop.py); before any usable velocity: ``last`` (or 0), at rest. With
+        ``perception.heading.source: message``: the headings the sources sent, fused and predicted to t
+        (:meth:`~encircle.perception.fusion.TrackFuser.heading_for_label`), where any kept source sent one."""
         he = self.heading_estimator
         if not he.known and last is not None:
             he.psi = float(last)
         if not self.active:
             return float(he.psi), 0.0
-        f = self.fuser.for_label(self.label, (self._t0() or 0.0) + t)
+        tc = (self._t0() or 0.0) + t
+        f = self.fuser.for_label(self.label, tc)
         if f is None or f.lost or self.status == "lost":
             return he.update(t, None, None)
-        return he.update(t, f.x[2:4], f.P[2:4, 2:4])
+        psi, psi_dot = he.update(t, f.x[2:4], f.P[2:4, 2:4])
+        if he.cfg.source == "message":  # the sources' own headings, fused and predicted to t
+            hf = self.fuser.heading_for_label(self.label, tc, he.cfg.turn_accel_psd)
+            if hf is not None:
+                return float(hf[0][0]), float(hf[0][1])
+        return psi, psi_dot
 
     def state(self, t: float):
         t0 = self._t0()
@@ -254,6 +262,11 @@ class ReconPerception:
         if self.kind == "yolo":  # a frame every 1-2 s: the own tracks must outlive a few missed frames
             fcfg["loss_timeout_s"] = max(cfg.filter.loss_timeout_s, YOLO_TRACK_TIMEOUT_S)
         self.tracker = TargetTracker(cfg.filter.model_copy(update=fcfg))
+        #: ``perception.heading.source: message``: one heading estimator per own track, run on the filter's
+        #: velocity at every frame; its (ψ, ψ̇) and covariance ride in the TARGET messages
+        self.send_heading = cfg.heading.source == "message"
+        self.scn_heading = cfg.heading
+        self._headings: dict[Any, HeadingEstimator] = {}
         heights: dict[int, list[float]] = {}
         for t in scn.targets:
             heights.setdefault(vehicle_class(t.size_m), []).append(float(t.size_m[2]))
@@ -269,6 +282,19 @@ class ReconPerception:
         self.raw: list[tuple[float, float, float]] = []  # (t_capture, n, e) of every localized detection
         self.published: list[tuple] = []  # (t, track, n, e, v_n, v_e, sigma_n, sigma_e)
         self.errors: dict[int, int] = {}
+
+    def _update_headings(self, t: float, ests: dict) -> None:
+        """The onboard heading of every own track from the filter's velocity at this frame (the estimator
+        the single-process loop runs on its filter, perception/fusion.py ``HeadingEstimator``)."""
+        assert self.scn_heading is not None
+        for tid in [k for k in self._headings if k not in ests]:
+            del self._headings[tid]  # the tracker dropped that track
+        for tid, e in ests.items():
+            he = self._headings.get(tid)
+            if he is None:
+                he = self._headings[tid] = HeadingEstimator(self.scn_heading)
+            P = np.asarray(e.covariance)
+            he.update(t, np.asarray(e.velocity, float)[:2], P[2:4, 2:4])
 
     def warm_up(self) -> None:
         """YOLO: one inference on a blank frame of the camera's size, so that the mission's first frame does
@@ -305,7 +331,10 @@ class ReconPerception:
                 st.localized += 1
         self.tracker.step(t)
         out = []
-        for tid, e in self.tracker.estimates(t).items():
+        ests = self.tracker.estimates(t)
+        if self.send_heading:
+            self._update_headings(t, ests)
+        for tid, e in ests.items():
             if e.last_update_t < t - 1e-9:  # not seen in this frame: say nothing (the receivers' age grows)
                 continue
             if e.n_updates < self.publish_min_updates:  # a track of one or two detections: not yet an estimate
@@ -313,6 +342,11 @@ class ReconPerception:
             k_tr = int(tid)  # type: ignore[call-overload]  # the tracker's automatic ids are ints
             P = np.asarray(e.covariance)[:4, :4]
             P = 0.5 * (P + P.T)
+            heading = None
+            hs = self._headings[tid].state() if tid in self._headings else None
+            if hs is not None:
+                h, Ph = hs
+                heading = (float(h[0]), float(h[1]), float(Ph[0, 0]), float(0.5 * (Ph[0, 1] + Ph[1, 0])), float(Ph[1, 1]))
             msg = TargetEstimateMessage(
                 self.id,
                 k_tr % 0xFFFF,
@@ -321,6 +355,7 @@ class ReconPerception:
                 (float(e.position[0]), float(e.position[1]), 0.0),
                 (float(e.velocity[0]), float(e.velocity[1]), 0.0),
                 TargetEstimateMessage.pack_covariance(P),
+                heading,
             )
             out.append(msg)
             self.published.append(
