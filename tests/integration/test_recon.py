@@ -7,6 +7,7 @@ the launcher/evaluator reads the truth for the metrics only."""
 import numpy as np
 import pytest
 
+from encircle.comms import Reason
 from encircle.comms.transport import InProcessBus
 from encircle.config.scenario import load_scenario
 from encircle.experiments.metrics import compute_metrics
@@ -99,3 +100,27 @@ def test_recon_killed_hunters_hold_or_keep_tracking_and_the_ground_flags_it(tmp_
         p2, _, _ = a.m.targets[ti].state(6.9)
         assert np.allclose(p1, p2) and np.allclose(v1, 0)
     assert "V1" in gs_lost or all(a.fuser.for_label(0, run.t0 + 6.9) is not None for a in run.agents[3:6])
+
+
+def test_heading_from_the_messages_rides_on_the_wire_and_steers_the_formations(tmp_path):
+    """``perception.heading.source: message``: every reconnaissance agent's TARGET messages carry its
+    onboard heading (the 190-byte form, through the validators), every hunter's fusion has it from its
+    target's source and flies it (docs/swarm.md "TARGET heading")."""
+    scn = load_scenario("paper-localize-track", {"duration_s": 8.0, "perception.heading.source": "message"})
+    run = run_in_process(scn, options=AgentOptions(targets="auto"), record=tmp_path / "rec.encrec")
+    m = compute_metrics(in_process_result(run))
+    for a in run.agents:
+        bad = {r: n for r, n in a.validator.rejections.items() if r in (Reason.OUT_OF_RANGE, Reason.WRONG_LENGTH, Reason.NON_FINITE)}
+        assert not bad, bad
+        t_end = a.t0 + 8.0 - 0.05
+        if not a.m.hunter[a.i]:
+            continue
+        j = int(a.m.target_of[a.i])
+        tr = a.fuser._labelled(j)
+        assert tr is not None and any(e.h is not None for e in tr.per_source.values())
+        hf = a.fuser.heading_for_label(j, t_end, scn.perception.heading.turn_accel_psd)
+        assert hf is not None
+        psi, _ = a.m.targets[j].heading(8.0 - 0.05)
+        assert abs((psi - hf[0][0] + np.pi) % (2 * np.pi) - np.pi) < 1e-9  # the formation flies the sources' heading
+    for g in m["groups"]:
+        assert g["localization"]["heading_mean_deg"] < 6.0, g
