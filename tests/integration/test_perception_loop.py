@@ -115,10 +115,25 @@ def test_paper_localize_track_meets_table_3_localization_targets(paper_localize_
 @pytest.mark.slow
 def test_paper_localize_track_meets_table_3_tracking_targets(paper_localize_track):
     # the scenario's seed (3): met since the target filter's process noise matches the cars' wander
-    # (accel_psd 0.003, docs/design.md §7); not on every seed — seed 5's G1 encircles only at 56.7 s with a
-    # mean of 0.336 m (README "Reconnaissance distributed")
+    # (accel_psd 0.003, docs/design.md §7); not on every seed — seed 8's G1 is not encircled (README
+    # "Reconnaissance distributed")
     for x in paper_localize_track["groups"]:
         assert x["mean_tracking_error_m"] is not None and x["mean_tracking_error_m"] <= 0.2960, x
+
+
+@pytest.mark.slow
+def test_paper_localize_track_seed_5_tracking_with_the_eta_2_gains():
+    """Seed 5 (one of the seeds the hunters' η = 2 was chosen on, docs/design.md §7): every group encircled
+    with a mean tracking error below the paper's best. With the former η = 1 G1 encircled only at 56.65 s
+    with 0.3358 m and G2 at 33.25 s (measured 0.2451 m at 48.35 s and 3.55 s with η = 2)."""
+    scn = load_scenario("paper-localize-track", {"seed": 5})
+    assert scn.control.gains.eta == 2.0
+    mt = compute_metrics(simulate(scn))
+    for x in mt["groups"]:
+        assert x["encirclement_time_s"] is not None and x["mean_tracking_error_m"] <= 0.2960, x
+    g2 = next(x for x in mt["groups"] if x["group"] == "G2")
+    assert g2["encirclement_time_s"] < 10.0, g2
+    assert mt["collisions"] == 0
 
 
 from encircle.perception.yolo_onnx import default_model_path  # noqa: E402

@@ -6,7 +6,8 @@
 # seeded smooth wander), the reconnaissance path (follow: stand off behind the estimate along the fixed
 # yaw so the vehicle stays in the middle of the image), hunters at 8 m altitude (3 m above the 5 m
 # reconnaissance quadrotor, so they never share its height), arc behind of radius 4 m over 120°, group
-# sizes 3 + 2 + 2, gains designed for eta = 1. The localization noise profile is the issue's default:
+# sizes 3 + 2 + 2, gains designed for eta = 2 (was 1 until 2026-12-15: the hunters lagged the slots that
+# turn with the estimated heading; docs/design.md §7). The localization noise profile is the issue's default:
 # pixel sigma 2 px, attitude sigma 0.3°/axis/frame, position sigma 2 cm horizontal / 3 cm vertical,
 # height error sigma 5 cm, 20 Hz detections with 5 % missed.
 # Target filter: constant velocity with white acceleration 0.003 m²/s³ (was 0.05 until 2026-12-15):
@@ -21,7 +22,7 @@ vehicle:
   model: rigid_body
 avoidance: {method: hooke, form: paper, Rc_m: 2.2, Rs_m: 1.3, alpha: 10.0, beta: 2.0}
 control:
-  gains: {eta: 1.0}
+  gains: {eta: 2.0}
 noise:
   position_sigma_m: [0.02, 0.03]
   velocity_sigma_mps: 0.02
