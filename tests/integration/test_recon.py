@@ -110,7 +110,9 @@ def test_heading_from_the_messages_rides_on_the_wire_and_steers_the_formations(t
     run = run_in_process(scn, options=AgentOptions(targets="auto"), record=tmp_path / "rec.encrec")
     m = compute_metrics(in_process_result(run))
     for a in run.agents:
-        bad = {r: n for r, n in a.validator.rejections.items() if r in (Reason.OUT_OF_RANGE, Reason.WRONG_LENGTH, Reason.NON_FINITE)}
+        bad = {
+            r: n for r, n in a.validator.rejections.items() if r in (Reason.OUT_OF_RANGE, Reason.WRONG_LENGTH, Reason.NON_FINITE)
+        }
         assert not bad, bad
         t_end = a.t0 + 8.0 - 0.05
         if not a.m.hunter[a.i]:

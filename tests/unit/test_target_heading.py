@@ -151,3 +151,18 @@ def test_message_heading_removes_the_latency_lag_of_the_velocity_heading():
         errs[source] = float(np.mean(e))
     assert errs["velocity"] == pytest.approx(-w * lat, abs=0.01)
     assert abs(errs["message"]) < 0.003
+
+
+def test_recon_sends_no_heading_the_receivers_would_reject():
+    """A wild turn rate (a track's first frames) or a broken covariance: the message goes without its
+    heading instead of being rejected as a whole (its position and velocity still count)."""
+    from encircle.swarm.recon import _heading_payload
+
+    good = (np.array([0.2, 0.01]), np.array([[1e-3, 1e-5], [1e-5, 1e-4]]))
+    assert _heading_payload(good) == pytest.approx((0.2, 0.01, 1e-3, 1e-5, 1e-4))
+    assert _heading_payload(None) is None
+    assert _heading_payload((np.array([0.2, 6.0]), good[1])) is None
+    assert _heading_payload((np.array([math.nan, 0.0]), good[1])) is None
+    assert _heading_payload((good[0], np.array([[1e-3, 1e-2], [1e-2, 1e-4]]))) is None
+    v = _validator()
+    assert _send(v, _target(heading=_heading_payload(good))).ok

@@ -122,6 +122,27 @@ PUBLISH_MIN_UPDATES = 3
 YOLO_TRACK_TIMEOUT_S = 6.0
 
 
+#: the largest turn rate a reconnaissance agent sends (rad/s): the receivers' validators reject a TARGET
+#: message above their ``max_target_turn_rate_rps`` (5 rad/s) as a whole, so a wild ψ̇ (a track's first
+#: frames) must not cost the position estimate: the message then goes without its heading
+SEND_MAX_TURN_RATE_RPS = 5.0
+
+
+def _heading_payload(hs) -> tuple[float, float, float, float, float] | None:
+    """``HeadingEstimator.state()`` as the TARGET message's heading field, or None (no heading yet, or one
+    the receivers would reject: non-finite, |ψ̇| over :data:`SEND_MAX_TURN_RATE_RPS`, not a covariance)."""
+    if hs is None:
+        return None
+    h, Ph = hs
+    a, b, c = float(Ph[0, 0]), float(0.5 * (Ph[0, 1] + Ph[1, 0])), float(Ph[1, 1])
+    out = (float(h[0]), float(h[1]), a, b, c)
+    if not all(math.isfinite(x) for x in out) or abs(out[1]) > SEND_MAX_TURN_RATE_RPS:
+        return None
+    if a < 0.0 or c < 0.0 or b * b > a * c:
+        return None
+    return out
+
+
 class EstimatedTrajectory(Trajectory):
     """A target as the agent knows it: the fused estimate of the track designated ``label``
     (:meth:`TrackFuser.target_state`), at mission time t (clock time ``t0 + t``). Before anything is
@@ -342,11 +363,7 @@ class ReconPerception:
             k_tr = int(tid)  # type: ignore[call-overload]  # the tracker's automatic ids are ints
             P = np.asarray(e.covariance)[:4, :4]
             P = 0.5 * (P + P.T)
-            heading = None
-            hs = self._headings[tid].state() if tid in self._headings else None
-            if hs is not None:
-                h, Ph = hs
-                heading = (float(h[0]), float(h[1]), float(Ph[0, 0]), float(0.5 * (Ph[0, 1] + Ph[1, 0])), float(Ph[1, 1]))
+            heading = _heading_payload(self._headings[tid].state() if tid in self._headings else None)
             msg = TargetEstimateMessage(
                 self.id,
                 k_tr % 0xFFFF,
