@@ -32,6 +32,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
+from encircle.perception.detector_base import PIXEL_EDGE_OFFSET  # noqa: E402
 from encircle.perception.yolo_onnx import YoloOnnxDetector, preprocess  # noqa: E402
 
 
@@ -149,7 +150,8 @@ def run_eval(
         img = cv2.imread(str(f))
         h, w = img.shape[:2]
         dets = det.detect(img)
-        db = np.array([d.box_xyxy for d in dets]).reshape(-1, 4)
+        # detections are in pixel-centre coordinates, the labels in pixel-edge ones (detector_base.Detection)
+        db = np.array([d.box_xyxy for d in dets]).reshape(-1, 4) - PIXEL_EDGE_OFFSET
         ds = np.array([d.confidence for d in dets])
         dc = np.array([d.class_id for d in dets], int)
         gb, gc = load_gt(data_dir / "labels" / split / (f.stem + ".txt"), w, h)

@@ -61,3 +61,46 @@ def test_fit_beats_the_box_centre_on_rendered_frames():
     assert len(e_fit) >= 20
     # measured: mean 0.64 m from the box centre, 0.07 m from the fit (the class shapes of vehicle_corners)
     assert np.mean(e_fit) < 0.25 * np.mean(e_centre)
+
+
+@pytest.mark.slow
+def test_image_boxes_in_pixel_centre_coordinates_localize_without_range_bias():
+    """Issue 14 (YOLO on r2): image boxes are in pixel-edge coordinates (the synthetic camera's labels, which
+    the shipped YOLO model was trained on, and so its outputs: the image spans [0, W]), the camera model and
+    the renderer in pixel-centre ones (pixel i's centre at i). Unconverted, a car seen from 16 m is
+    box-fitted half a pixel too low in the image, too near the camera (measured here: mean -0.056 m along
+    the line of sight, sd 0.046); converted by ``Detection.from_box(pixel_edges=True)`` (what
+    ``YoloOnnxDetector`` does) the half pixel (~3.5 cm) is gone; what remains (-0.021 m) is the id buffer's
+    inclusive polygon edges (the visible box a fraction of a pixel larger)."""
+    from encircle.perception.detector_base import Detection
+    from encircle.perception.render import SyntheticCamera, VehicleTarget
+
+    cam = SyntheticCamera(INTR, MOUNT, seed=3)
+    rng = np.random.default_rng(11)
+    along_edge, along_centre = [], []
+    for trial in range(24):
+        yaw = rng.uniform(-np.pi, np.pi)
+        pos = np.array([rng.normal(0, 3), rng.normal(0, 3), -16.0])
+        eul = np.array([rng.normal(0, 0.01), rng.normal(0, 0.01), yaw])
+        u = np.array([np.cos(yaw), np.sin(yaw)])
+        gp = pos[:2] + u * rng.uniform(14.0, 17.0) + rng.normal(0, 1.0, 2)
+        size = (4.5, 1.8, 1.5)
+        v = VehicleTarget((float(gp[0]), float(gp[1]), 0.0), float(rng.uniform(-np.pi, np.pi)), *size, class_id=0, colour=None, target_id=0)
+        labs = [lb for lb in cam.render(pos, eul, [v], noise_seed=trial).labels if lb.labelled]
+        if not labs:
+            continue
+        box = labs[0].box_xyxy
+        if box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478:
+            continue
+        for edges, out in ((False, along_edge), (True, along_centre)):
+            d = Detection.from_box(0, "car", 1.0, box, pixel_edges=edges)
+            c = np.array([d.center_uv])
+            p0, _ = localize_pixels_nan(c, pos[None], eul[None], INTR, MOUNT, target_height_m=1.5, iota_ht=0.5)
+            f = fit_box(d.box_xyxy, 0, pos, eul, INTR, MOUNT, p0[0, :2], size_lwh=size)
+            assert f.ok
+            los = gp - pos[:2]
+            out.append(float((f.position_ned[:2] - gp) @ (los / np.linalg.norm(los))))
+    assert len(along_centre) >= 16
+    assert np.mean(along_edge) < -0.04  # unconverted: towards the camera
+    assert 0.025 < np.mean(along_centre) - np.mean(along_edge) < 0.045  # the half pixel
+    assert abs(np.mean(along_centre)) < 0.03

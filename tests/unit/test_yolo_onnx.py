@@ -207,8 +207,9 @@ def test_detector_end_to_end_undoes_letterbox(layout):
     d = dets[0]
     assert isinstance(d, Detection) and d.class_name == "bus" and d.class_id == 2
     assert d.confidence == pytest.approx(0.855, abs=1e-5)
-    np.testing.assert_allclose(d.box_xyxy, box, atol=1e-3)
-    np.testing.assert_allclose(d.center_uv, [250.0, 180.0], atol=1e-3)
+    # the network's pixel-edge box, in the camera model's pixel-centre coordinates (half a pixel up-left)
+    np.testing.assert_allclose(d.box_xyxy, box - 0.5, atol=1e-3)
+    np.testing.assert_allclose(d.center_uv, [249.5, 179.5], atol=1e-3)
 
 
 def test_detector_rejects_inconsistent_class_names():

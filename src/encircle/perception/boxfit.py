@@ -6,8 +6,8 @@ the side facing the camera, so the box centre is not the projection of the 3-D c
 ray through the box centre meets the plane ``z = −ι_ht H`` about 0.8 m from the vehicle (towards or
 away from the camera, depending on the heading), a bias no filter removes.
 
-Model: the vehicle has its class's nominal size ``(L, W, H)`` (:data:`NOMINAL_SIZE_LWH`, the means of
-the synthetic camera's ranges; pass real sizes for real vehicles) and shape (:func:`vehicle_corners`:
+Model: the vehicle has its class's size ``(L, W, H)`` (the expected vehicles' — a scenario's designated
+targets, :func:`class_sizes` — or :data:`NOMINAL_SIZE_LWH`, the means of the synthetic camera's ranges) and shape (:func:`vehicle_corners`:
 car = body + cabin, truck = cab + cargo box, bus = box), stands on the ground plane, centred at
 ``(n, e)`` with heading ``ψ``. Its corners are projected with the camera model
 (:func:`encircle.perception.camera.project_points`), and the axis-aligned rectangle around them,
@@ -22,6 +22,7 @@ seen nearly from above constrains the heading weakly, but then the box centre is
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -177,21 +178,33 @@ def refine_by_box_fit(
     mount: CameraMount,
     ground_z: float = 0.0,
     border_px: float = 2.0,
+    sizes: Mapping[int, tuple[float, float, float]] | None = None,
 ) -> np.ndarray:
     """For image detections ``dets`` (with ``box_xyxy``, ``class_id``) and their centre-pixel localizations
     ``pts (n, 3)``: replace the horizontal position by the box fit where it is trustworthy — the box is
     clear of the image border by ``border_px`` (a clipped edge says nothing), the fit explains the box, and
-    it moves the point by less than half the class's nominal length. Modifies ``pts`` in place; returns a
-    boolean mask of the refined rows."""
+    it moves the point by less than half the class's length. ``sizes``: class id → ``(L, W, H)`` of the
+    vehicles expected (e.g. the designated targets' class means, :func:`class_sizes`); a class not in it
+    fits :data:`NOMINAL_SIZE_LWH`. Modifies ``pts`` in place; returns a boolean mask of the refined rows."""
     done = np.zeros(len(dets), dtype=bool)
     W, H = intr.width, intr.height
     for q, d in enumerate(dets):
         x1, y1, x2, y2 = d.box_xyxy
         if not np.all(np.isfinite(pts[q])) or x1 <= border_px or y1 <= border_px or x2 >= W - border_px or y2 >= H - border_px:
             continue
-        f = fit_box(d.box_xyxy, d.class_id, pos_ned, euler, intr, mount, pts[q, :2], ground_z=ground_z)
-        L = NOMINAL_SIZE_LWH.get(int(d.class_id), NOMINAL_SIZE_LWH[0])[0]
+        size = (sizes or {}).get(int(d.class_id)) or NOMINAL_SIZE_LWH.get(int(d.class_id), NOMINAL_SIZE_LWH[0])
+        f = fit_box(d.box_xyxy, d.class_id, pos_ned, euler, intr, mount, pts[q, :2], size_lwh=tuple(size), ground_z=ground_z)
+        L = size[0]
         if f.ok and np.hypot(*(f.position_ned[:2] - pts[q, :2])) < 0.5 * L:
             pts[q, :2] = f.position_ned[:2]
             done[q] = True
     return done
+
+
+def class_sizes(sizes_lwh: Iterable, classes: Iterable[int]) -> dict[int, tuple[float, float, float]]:
+    """Class id → the mean ``(L, W, H)`` of the given vehicles of that class (the box fit's ``sizes``: a
+    scenario's designated targets; the same for every target of a class, so it carries no identity)."""
+    out: dict[int, list] = {}
+    for s, c in zip(sizes_lwh, classes):
+        out.setdefault(int(c), []).append([float(x) for x in s])
+    return {c: tuple(float(x) for x in np.mean(v, axis=0)) for c, v in out.items()}  # type: ignore[misc]

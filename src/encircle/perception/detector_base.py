@@ -15,16 +15,26 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Detection", "Detector", "DetectorBase", "detections_to_arrays"]
+__all__ = ["PIXEL_EDGE_OFFSET", "Detection", "Detector", "DetectorBase", "detections_to_arrays"]
+
+#: pixel-edge coordinates (the image spans ``[0, W]``; YOLO labels and outputs) + this = pixel-centre
+#: coordinates (pixel ``i``'s centre at ``i``; OpenCV, the camera model, the synthetic camera)
+PIXEL_EDGE_OFFSET = -0.5
 
 
 @dataclass(frozen=True)
 class Detection:
-    """One detection in image pixels (OpenCV convention: u right, v down, origin top-left).
+    """One detection in image pixels (OpenCV convention: u right, v down, origin top-left, pixel ``(i, j)``'s
+    *centre* at ``(i, j)`` — the convention of the camera model, :mod:`encircle.perception.camera`, and of the
+    synthetic camera's rays and rasterizer).
 
     ``box_xyxy`` is ``(x1, y1, x2, y2)``; ``center_uv`` is the pixel fed to localization — for an image
     detector the box centre, for the camera-model detector the (noisy) projection of the target's centre.
     ``target_id`` is the true target id in simulation (``None`` for false alarms and real images).
+
+    Boxes in *pixel-edge* coordinates (YOLO labels and network outputs: the image spans ``[0, W] × [0, H]``,
+    pixel ``i`` covers ``[i, i + 1]``) are half a pixel right of and below these:
+    :meth:`from_box` with ``pixel_edges=True`` converts them (:data:`PIXEL_EDGE_OFFSET`).
     """
 
     class_id: int
@@ -42,9 +52,15 @@ class Detection:
         confidence: float,
         box_xyxy: tuple[float, float, float, float] | np.ndarray,
         target_id: int | None = None,
+        pixel_edges: bool = False,
     ) -> Detection:
-        """Detection whose centre pixel is the box centre (what YOLOv5 post-processing gives)."""
-        x1, y1, x2, y2 = (float(b) for b in box_xyxy)
+        """Detection whose centre pixel is the box centre (what YOLOv5 post-processing gives).
+        ``pixel_edges``: the box is in pixel-edge coordinates (a YOLO network's output, a YOLO label):
+        shifted by :data:`PIXEL_EDGE_OFFSET` into the camera model's pixel-centre coordinates (class
+        docstring; unconverted, the box centre of a car seen from 16 m at 45° localizes ~3.5 cm too near
+        the camera, measured)."""
+        o = PIXEL_EDGE_OFFSET if pixel_edges else 0.0
+        x1, y1, x2, y2 = (float(b) + o for b in box_xyxy)
         return cls(
             int(class_id), str(class_name), float(confidence), (x1, y1, x2, y2), ((x1 + x2) / 2.0, (y1 + y2) / 2.0), target_id
         )

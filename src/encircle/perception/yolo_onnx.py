@@ -266,7 +266,9 @@ class YoloOnnxDetector(DetectorBase):
     """YOLOv5s(-format) ONNX model behind the :class:`~encircle.perception.detector_base.Detector` interface.
 
     ``detect(image)`` takes an ``(H, W, 3) uint8`` frame (BGR unless ``input_format="rgb"``) and returns
-    :class:`Detection` objects in the frame's pixels (box xyxy, centre = box centre).
+    :class:`Detection` objects in the frame's pixels (box xyxy, centre = box centre), in pixel-centre
+    coordinates: the network's boxes are in pixel-edge coordinates (its labels'), shifted by half a pixel
+    (:data:`~encircle.perception.detector_base.PIXEL_EDGE_OFFSET`) to the camera model's convention.
     """
 
     def __init__(
@@ -373,5 +375,5 @@ class YoloOnnxDetector(DetectorBase):
             if b[2] - b[0] <= 0 or b[3] - b[1] <= 0:
                 continue
             name = self.class_names[c] if c < len(self.class_names) else f"class{c}"
-            dets.append(Detection.from_box(int(c), name, float(s), b))
+            dets.append(Detection.from_box(int(c), name, float(s), b, pixel_edges=True))  # → pixel-centre coordinates
         return dets

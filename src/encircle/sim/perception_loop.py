@@ -70,6 +70,9 @@ class PerceptionLoop:
         self.n_t = len(mission.targets)
         self.sizes = np.array([t.size_m for t in scn.targets], dtype=float)
         self.classes = np.array([vehicle_class(s) for s in self.sizes])
+        from encircle.perception.boxfit import class_sizes
+
+        self.class_size = class_sizes(self.sizes, self.classes)  # the box fit's model sizes (swarm/recon.py: the same)
         self.tracker = TargetTracker(self.cfg.filter)
         # the target headings the formations behind the targets turn by: from the estimates only (the
         # distributed hunters' estimator and rule, swarm/recon.py EstimatedTrajectory; before any usable
@@ -142,7 +145,7 @@ class PerceptionLoop:
         if len(self.history) > self.lag_periods + 2:
             self.history.pop(0)
         if k % self.det_every == 0:
-            self._detect_and_localize(t)
+            self._detect_and_localize(k, t)
         self.tracker.step(t)
         est = self.tracker.estimates(t)
         have_t = np.zeros(self.n_t, dtype=bool)
@@ -198,9 +201,11 @@ class PerceptionLoop:
                     self.ref_hold[i, :2] = ref_p[i, :2]
         return ref_p, ref_v
 
-    def _detect_and_localize(self, t: float):
+    def _detect_and_localize(self, k: int, t: float):
         """Every reconnaissance agent: detect in the image taken ``lag`` periods ago (telemetry is the
-        current pose, believed with its errors), localize each detection, feed the tracker, keep frames."""
+        current pose, believed with its errors), localize each detection, feed the tracker, keep frames.
+        A YOLO source detects only every ``perception.yolo.every_n`` periods (k a multiple of it, the
+        distributed agent's rule, ``swarm/agent.py`` ``recon_step``)."""
         t_img, pos_img, eul_img, tp_img, head_img = self.history[max(0, len(self.history) - 1 - self.lag_periods)]
         _, pos_tel, eul_tel, _, _ = self.history[-1]
         believed = self.pose_err.believe(t_img, pos_tel, eul_tel)
@@ -208,6 +213,8 @@ class PerceptionLoop:
         for r, i in enumerate(self.recon):
             image = None
             if self._yolo is not None and i in self._yolo_src:
+                if k % self.cfg.yolo.every_n:
+                    continue
                 labelled, image = self._yolo_detect(t_img, pos_img[r], eul_img[r], tp_img, head_img)
             else:
                 view = CameraView(pos_img[r], eul_img[r], centres, self.sizes, np.arange(self.n_t), head_img, self.classes, t_img)
@@ -284,7 +291,14 @@ class PerceptionLoop:
 
         ground_z = float(believed.pos_ned[r, 2] + believed.height_agl_m[r])
         done = refine_by_box_fit(
-            [d for d, _ in labelled], pts, believed.pos_ned[r], believed.euler[r], self.intr, self.mount, ground_z
+            [d for d, _ in labelled],
+            pts,
+            believed.pos_ned[r],
+            believed.euler[r],
+            self.intr,
+            self.mount,
+            ground_z,
+            sizes=self.class_size,
         )
         self.log.box_fits += int(done.sum())
 

@@ -288,10 +288,12 @@ class ReconPerception:
         self.send_heading = cfg.heading.source == "message"
         self.scn_heading = cfg.heading
         self._headings: dict[Any, HeadingEstimator] = {}
-        heights: dict[int, list[float]] = {}
-        for t in scn.targets:
-            heights.setdefault(vehicle_class(t.size_m), []).append(float(t.size_m[2]))
-        self.class_height = {c: float(np.mean(h)) for c, h in heights.items()}
+        from encircle.perception.boxfit import class_sizes
+
+        #: class id → mean (L, W, H) of the scenario's designated targets of that class: the box fit's model
+        #: size and the centre pixel's target height (the simulator's loop uses the same, sim/perception_loop.py)
+        self.class_size = class_sizes([t.size_m for t in scn.targets], [vehicle_class(t.size_m) for t in scn.targets])
+        self.class_height = {c: s[2] for c, s in self.class_size.items()}
         self.stats = ReconStats()
         #: a track is published from its n-th accepted detection on: a track of one detection (a car at
         #: the image edge) has no velocity yet (σ_v = the filter's 5 m/s), and with two its velocity is
@@ -432,7 +434,8 @@ class ReconPerception:
         if frame.image is not None and cfg.yolo.localize == "box_fit":
             from encircle.perception.boxfit import refine_by_box_fit
 
-            refine_by_box_fit(dets, pts, pose.pos_ned, pose.euler, intr, mount, float(pose.pos_ned[2] + pose.height_agl_m))
+            ground_z = float(pose.pos_ned[2] + pose.height_agl_m)
+            refine_by_box_fit(dets, pts, pose.pos_ned, pose.euler, intr, mount, ground_z, sizes=self.class_size)
         sig_att = np.deg2rad(np.asarray(prof.pose.attitude_sigma_deg, float))
         cov = np.full((D, 2, 2), np.nan)
         for h in np.unique(th):  # one (vectorized) Jacobian per target height, usually one class
