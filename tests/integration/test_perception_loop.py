@@ -141,14 +141,16 @@ from encircle.perception.yolo_onnx import default_model_path  # noqa: E402
 
 @pytest.fixture(scope="module")
 def yolo_run():
-    """The full path for group G2: the synthetic camera renders r2's frames, YOLOv5s detects, localize, filter."""
+    """The full path for group G2: the synthetic camera renders r2's frames, YOLOv5s detects, localize, filter;
+    YOLO every period (20 Hz: the rate these tests' figures were measured at — until 2026-12-15 the loop
+    ignored ``every_n``, so the ``every_n: 10`` this fixture asked for also ran at 20 Hz)."""
     if not default_model_path().exists():
         pytest.skip("shipped YOLOv5s model not built yet (scripts/train_detector.py)")
     over = {
         "duration_s": 8.0,
         "vehicle.model": "point_mass",
         "perception.detector": "yolo",
-        "perception.yolo": {"sources": ["r2"], "every_n": 10},
+        "perception.yolo": {"sources": ["r2"], "every_n": 1},
         "perception.frames_to_save": 0,
     }
     res = simulate(load_scenario("paper-localize-track", over))
@@ -162,7 +164,7 @@ def test_yolo_path_detects_and_localizes(yolo_run):
     raw = res.extra["perception"].arrays()["raw"]
     r2 = res.mission.ids.index("r2")
     r2_rows = raw[(raw[:, 1] == list(res.extra["perception"].recon).index(r2)) & (raw[:, 2] == 1)]
-    assert len(r2_rows) >= 10  # r2's YOLOv5s detections of V2 (every 10th period for 8 s)
+    assert len(r2_rows) >= 100  # r2's YOLOv5s detections of V2 (every period for 8 s)
     err = np.hypot(r2_rows[:, 3] - r2_rows[:, 5], r2_rows[:, 4] - r2_rows[:, 6])
     assert np.median(err) < 1.5
     assert "r2" in g2["localization"]["sources"]
@@ -181,6 +183,35 @@ def test_yolo_path_group_encircles(yolo_run):
     assert g2["encirclement_time_s"] is not None
     assert g2["mean_tracking_error_m"] <= 0.2960  # the paper's best (Table 3)
     assert mt["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_yolo_every_n_sets_the_simulated_detection_rate():
+    """``perception.yolo.every_n`` is the YOLO source's rate in the simulator as in the distributed agent
+    (``swarm/agent.py`` ``recon_step``: k a multiple of n). Before 2026-12-15 ``simulate()`` ignored it and
+    ran YOLO every period, which made the in-process YOLO figure (20 Hz) look like one at the rate asked for."""
+    if not default_model_path().exists():
+        pytest.skip("shipped YOLOv5s model not built yet (scripts/train_detector.py)")
+    over = {
+        "duration_s": 3.0,
+        "vehicle.model": "point_mass",
+        "perception.detector": "yolo",
+        "perception.yolo": {"sources": ["r2"], "every_n": 10},
+        "perception.frames_to_save": 0,
+    }
+    scn = load_scenario("paper-localize-track", over)
+    res = simulate(scn)
+    pl = res.extra["perception"]
+    raw = pl.arrays()["raw"]
+    r2 = list(pl.recon).index(res.mission.ids.index("r2"))
+    t_r2 = np.unique(raw[raw[:, 1] == r2, 0])  # the times of r2's frames with a localized detection
+    T = scn.control.period_s
+    assert 4 <= len(t_r2) <= 6  # 3 s at 2 Hz: periods 0, 10, ..., 50 (old: 60 frames)
+    assert np.all(np.isclose(np.round(t_r2 / (10 * T)), t_r2 / (10 * T)))
+    assert pl.log.box_fits <= 6 * 3  # at most 3 cars a frame
+    # the camera-model sources still detect every period
+    r1 = list(pl.recon).index(res.mission.ids.index("r1"))
+    assert len(np.unique(raw[raw[:, 1] == r1, 0])) >= 50
 
 
 def test_single_process_formation_turns_by_the_estimated_heading_only(monkeypatch):

@@ -85,7 +85,9 @@ def test_image_boxes_in_pixel_centre_coordinates_localize_without_range_bias():
         u = np.array([np.cos(yaw), np.sin(yaw)])
         gp = pos[:2] + u * rng.uniform(14.0, 17.0) + rng.normal(0, 1.0, 2)
         size = (4.5, 1.8, 1.5)
-        v = VehicleTarget((float(gp[0]), float(gp[1]), 0.0), float(rng.uniform(-np.pi, np.pi)), *size, class_id=0, colour=None, target_id=0)
+        v = VehicleTarget(
+            (float(gp[0]), float(gp[1]), 0.0), float(rng.uniform(-np.pi, np.pi)), *size, class_id=0, colour=None, target_id=0
+        )
         labs = [lb for lb in cam.render(pos, eul, [v], noise_seed=trial).labels if lb.labelled]
         if not labs:
             continue
