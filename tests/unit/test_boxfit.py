@@ -1,10 +1,12 @@
 """Box-fit localization (perception/boxfit.py): exact on synthetic boxes, and better than the box centre
 on the synthetic camera's frames."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from encircle.perception.boxfit import fit_box, projected_box
+from encircle.perception.boxfit import _BoxModel, fit_box, projected_box
 from encircle.perception.camera import CameraIntrinsics, CameraMount
 from encircle.perception.localize import localize_pixels_nan
 
@@ -35,6 +37,22 @@ def test_fit_recovers_an_exact_box():
         assert np.hypot(*(f.position_ned[:2] - gp)) < 1e-3
         done += 1
     assert done >= 10
+
+
+@pytest.mark.parametrize("dist", [(), (-0.12, 0.03, 0.001, -0.0005)])
+def test_the_fits_box_model_is_projected_box(dist):
+    """The fit's residual model (corners rotated and shifted in the plane, the pose computed once) gives
+    projected_box's rectangle for every class, with and without lens distortion, clipped boxes included."""
+    intr = dataclasses.replace(INTR, dist=dist)
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        pos, eul, gp = _view(rng)
+        gp = gp + rng.normal(0, 6.0, 2)  # some boxes run off the image (clipped) or behind the camera (NaN)
+        heading, cid = rng.uniform(-np.pi, np.pi), int(rng.integers(0, 3))
+        size = (rng.uniform(3.5, 11.0), rng.uniform(1.6, 2.6), rng.uniform(1.3, 3.3))
+        want = projected_box(gp, heading, size, pos, eul, intr, MOUNT, ground_z=0.4, class_id=cid)
+        got = _BoxModel(size, cid, 0.4, pos, eul, intr, MOUNT)(gp[0], gp[1], heading)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
 
 
 @pytest.mark.slow

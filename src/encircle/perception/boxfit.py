@@ -28,7 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from encircle.perception.camera import CameraIntrinsics, CameraMount, camera_pose_world, project_points_from_pose
+from encircle.perception.camera import (
+    CameraIntrinsics,
+    CameraMount,
+    camera_pose_world,
+    distort_normalized,
+    project_points_from_pose,
+)
 
 # class id -> nominal (length, width, height) m: means of encircle.perception.render.random_vehicle's
 # ranges (car: 70 % saloon 3.7–4.9 × 1.65–1.9 × 1.35–1.6, 30 % SUV 4.5–5.3 × 1.8–2.0 × 1.7–2.0)
@@ -118,6 +124,43 @@ def projected_box(
     )
 
 
+class _BoxModel:
+    """:func:`projected_box` for one vehicle shape seen from one camera pose, as a function of ``(n, e, ψ)``
+    alone (the box fit's residual, evaluated a few hundred times per fit): the shape's corners at the origin
+    and heading 0 and the camera pose are computed once; a call rotates and shifts the corners in the
+    plane (what :func:`vehicle_corners` does for any ``(n, e, ψ)``: its parts sit along the heading) and
+    projects them. The same numbers as :func:`projected_box` to rounding (``tests/unit/test_boxfit.py``)."""
+
+    def __init__(self, size_lwh, class_id, ground_z, pos_ned, euler, intr: CameraIntrinsics, mount: CameraMount):
+        local = vehicle_corners(np.zeros(2), 0.0, size_lwh, class_id, ground_z)
+        self.lx, self.ly = local[:, 0].copy(), local[:, 1].copy()
+        self.centre, self.R_wc = camera_pose_world(pos_ned, euler, mount)
+        self.intr = intr
+        # the corners' camera-frame coordinates: pc = R_wcᵀ (p − c), with p = (n + c lx − s ly, e + s lx + c ly, z)
+        self.z_part = (local[:, 2] - self.centre[2])[:, None] * self.R_wc[2][None, :]  # (M, 3)
+        self.W, self.H = float(intr.width), float(intr.height)
+
+    def __call__(self, n: float, e: float, heading: float) -> np.ndarray:
+        c, s = np.cos(heading), np.sin(heading)
+        dn = n - self.centre[0] + c * self.lx - s * self.ly
+        de = e - self.centre[1] + s * self.lx + c * self.ly
+        R = self.R_wc
+        pc = dn[:, None] * R[0][None, :] + de[:, None] * R[1][None, :] + self.z_part
+        depth = pc[:, 2]
+        if not np.all(depth > 0):
+            return np.full(4, np.nan)
+        intr = self.intr
+        xy = pc[:, :2] / depth[:, None]
+        if intr.has_distortion:
+            xy = distort_normalized(xy, intr.dist)
+        u = intr.fx * xy[:, 0] + intr.cx
+        v = intr.fy * xy[:, 1] + intr.cy
+        W, H = self.W, self.H
+        return np.array(
+            [min(max(u.min(), 0.0), W), min(max(v.min(), 0.0), H), min(max(u.max(), 0.0), W), min(max(v.max(), 0.0), H)]
+        )
+
+
 def fit_box(
     box_xyxy,
     class_id: int,
@@ -143,10 +186,10 @@ def fit_box(
     big = 10.0 * (intr.width + intr.height)
 
     cid = int(class_id)
-    pose = camera_pose_world(pos_ned, euler, mount)  # fixed over the fit
+    box_of = _BoxModel(size, cid, ground_z, pos_ned, euler, intr, mount)  # pose and shape fixed over the fit
 
     def resid(x):
-        r = projected_box(x[:2], x[2], size, pos_ned, euler, intr, mount, ground_z, cid, pose) - det
+        r = box_of(x[0], x[1], x[2]) - det
         return np.where(np.isfinite(r), r, big)
 
     best = None
