@@ -9,6 +9,7 @@ import numpy as np
 
 from encircle.perception.camera import CameraIntrinsics, CameraMount
 
+from . import compiled as _compiled
 from .effects import camera_effects
 from .ground import paint_ground
 from .labels import frame_labels
@@ -28,6 +29,10 @@ class SyntheticCamera:
 
     ``seed`` fixes the texture bank; layouts, vehicle colours and camera noise take their own generators,
     so the same ``(seed, layout, vehicles, pose, noise_seed)`` always gives the same image.
+
+    ``compiled``: paint the ground and apply the camera effects with the numba kernels of
+    :mod:`~encircle.perception.render.compiled` (default where numba is installed) instead of the numpy
+    reference; the images agree to rounding (a few pixels in a million one grey level apart).
     """
 
     def __init__(
@@ -39,6 +44,7 @@ class SyntheticCamera:
         min_box_px: float = 10.0,
         min_visible: float = 0.35,
         textures: TextureBank | None = None,
+        compiled: bool | None = None,
     ):
         self.intr = intr or CameraIntrinsics.from_fov(640, 480, 70.0)
         self.mount = mount or CameraMount()
@@ -47,6 +53,7 @@ class SyntheticCamera:
         self.layout = layout if layout is not None else WorldLayout()
         self.min_box_px = float(min_box_px)
         self.min_visible = float(min_visible)
+        self.compiled = _compiled.HAVE_NUMBA if compiled is None else bool(compiled) and _compiled.HAVE_NUMBA
 
     def render(
         self,
@@ -61,11 +68,14 @@ class SyntheticCamera:
         layout = layout if layout is not None else self.layout
         view = View(pos_ned, euler, self.intr, self.mount)
         W, H = self.intr.width, self.intr.height
-        img = paint_ground(view, self.intr, self.textures, layout)
         shadow = shadow_mask(view, layout, vehicles)
-        img *= (1.0 - 0.5 * shadow)[..., None]
-        img = np.clip(img, 0, 255).astype(np.uint8)
-        img = np.ascontiguousarray(img)
+        if self.compiled:
+            img = _compiled.paint_ground_u8(view, self.intr, self.textures, layout, shadow)
+        else:
+            img = paint_ground(view, self.intr, self.textures, layout)
+            img *= (1.0 - 0.5 * shadow)[..., None]
+            img = np.clip(img, 0, 255).astype(np.uint8)
+            img = np.ascontiguousarray(img)
         idbuf = np.zeros((H, W), np.uint16)
 
         items = scene_items(view.centre, vehicles, layout)
@@ -84,5 +94,6 @@ class SyntheticCamera:
 
         labels = frame_labels(view, vehicles, parts_cache, idbuf, self.min_box_px, self.min_visible)
         if noise_seed is not None:
-            img = camera_effects(img, np.random.default_rng(noise_seed), **(effects or {}))
+            fx = _compiled.camera_effects_compiled if self.compiled else camera_effects
+            img = fx(img, np.random.default_rng(noise_seed), **(effects or {}))
         return RenderResult(image=img, labels=labels)
