@@ -12,8 +12,9 @@ a ``pow`` per sample). The kernels here do the same arithmetic in one pass per p
   the truncation to ``uint8``;
 * :func:`effects_lut` + :func:`effects_kernel`: gain, white balance and gamma of a ``uint8`` frame take 256
   values per channel (a table computed by the numpy expressions themselves); blur stays ``cv2`` (on float32);
-  the noise is the same ``rng.normal(0, σ, shape)`` draw (``σ · standard_normal``, bit for bit), added and
-  clipped in the same pass.
+  the noise is the same ``rng.normal(0, σ, shape)`` draw (``0 + σ · standard_normal``, bit for bit: numba's
+  ``Generator.standard_normal`` is numpy's ziggurat on the same bit generator, three times as fast here),
+  drawn, added and clipped in the same pass.
 
 The numpy code stays the reference and the fallback without numba (the ``fast`` extra);
 ``tests/unit/test_render_compiled.py`` holds the two within one grey level (the differences are float32 /
@@ -146,9 +147,10 @@ def _wrap(i, m):
 
 
 @njit(cache=True, inline="always")
-def _bilinear_wrap(tex, start, m, x, y, out):
-    """``cv2.remap(INTER_LINEAR, BORDER_WRAP)`` of a flat ``(m, m, 3)`` float32 tile at float32 ``(x, y)``:
-    ``out[c] = lerp(lerp(p00, p01, fx), lerp(p10, p11, fx), fy)`` with fused multiply-adds."""
+def _bilinear_wrap(tex, start, m, x, y):
+    """``cv2.remap(INTER_LINEAR, BORDER_WRAP)`` of a flat ``(m, m, 3)`` float32 tile at float32 ``(x, y)``,
+    per channel ``lerp(lerp(p00, p01, fx), lerp(p10, p11, fx), fy)`` with fused multiply-adds (OpenCV ≥ 4.11;
+    the same bits). Returns the three channels (scalars: they stay in registers)."""
     ix = int(x)  # floor (the truncation, fixed up below 0)
     iy = int(y)
     if x < ix:
@@ -161,21 +163,28 @@ def _bilinear_wrap(tex, start, m, x, y, out):
     iy = _wrap(iy, m)
     ix1 = ix + 1 if ix + 1 < m else 0
     iy1 = iy + 1 if iy + 1 < m else 0
-    r0 = start + iy * m * 3
-    r1 = start + iy1 * m * 3
-    for c in range(3):
-        a = tex[r0 + ix * 3 + c]
-        b = tex[r0 + ix1 * 3 + c]
-        cc = tex[r1 + ix * 3 + c]
-        d = tex[r1 + ix1 * 3 + c]
-        p = _fma32(fx, F32(b - a), a)
-        q = _fma32(fx, F32(d - cc), cc)
-        out[c] = _fma32(fy, F32(q - p), p)
+    a0 = start + (iy * m + ix) * 3
+    b0 = start + (iy * m + ix1) * 3
+    c0 = start + (iy1 * m + ix) * 3
+    d0 = start + (iy1 * m + ix1) * 3
+    return (
+        _lerp2(tex[a0], tex[b0], tex[c0], tex[d0], fx, fy),
+        _lerp2(tex[a0 + 1], tex[b0 + 1], tex[c0 + 1], tex[d0 + 1], fx, fy),
+        _lerp2(tex[a0 + 2], tex[b0 + 2], tex[c0 + 2], tex[d0 + 2], fx, fy),
+    )
 
 
 @njit(cache=True, inline="always")
-def _sample_pyramid(tex, starts, sizes, res, gx, gy, fp, out, tmp):
-    """``sample_tiled``: the levels around the pixel's level of detail, weights ``1 - |lod - level|``."""
+def _lerp2(a, b, c, d, fx, fy):
+    p = _fma32(fx, F32(b - a), a)
+    q = _fma32(fx, F32(d - c), c)
+    return _fma32(fy, F32(q - p), p)
+
+
+@njit(cache=True, inline="always")
+def _sample_pyramid(tex, starts, sizes, res, gx, gy, fp):
+    """``sample_tiled``: the (one or two) levels around the pixel's level of detail, weights
+    ``1 - |lod - level|``, summed from the finer level up, in float32."""
     n_lv = starts.shape[0]
     n = sizes[0]
     ratio = fp / res
@@ -183,22 +192,119 @@ def _sample_pyramid(tex, starts, sizes, res, gx, gy, fp, out, tmp):
     lod = min(max(lod, 0.0), n_lv - 1.0)
     tx = _pmod(gy / res, n)
     ty = _pmod(gx / res, n)
-    l0 = int(math.floor(lod))
-    for c in range(3):
-        out[c] = F32(0.0)
+    l0 = int(lod)
+    o0, o1, o2 = F32(0.0), F32(0.0), F32(0.0)
     for lvl in range(l0, min(l0 + 2, n_lv)):
         w = F32(min(max(1.0 - abs(lod - lvl), 0.0), 1.0))
         if w == 0.0:
             continue
         inv = 1.0 / (1 << lvl)  # tx / 2**lvl, exactly
-        mx = F32(tx * inv - 0.5 + 0.5)
-        my = F32(ty * inv - 0.5 + 0.5)
-        _bilinear_wrap(tex, starts[lvl], sizes[lvl], mx, my, tmp)
-        for c in range(3):
-            out[c] = out[c] + tmp[c] * w
+        s0, s1, s2 = _bilinear_wrap(tex, starts[lvl], sizes[lvl], F32(tx * inv - 0.5 + 0.5), F32(ty * inv - 0.5 + 0.5))
+        o0 = o0 + s0 * w
+        o1 = o1 + s1 * w
+        o2 = o2 + s2 * w
+    return o0, o1, o2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, inline="always")
+def _over(x, y, w):
+    """``x (1 - w) + y w``."""
+    return x * (1 - w) + y * w
+
+
+@njit(cache=True, inline="always")
+def _grass_mix(g, tint, bright, dry, dry_c, dirt, dirt_c):
+    g = F32(F32(g * tint) * bright)
+    g = F32(g * F32(F32(1.0) - dry)) + F32(dry_c * dry)
+    return F32(g * F32(F32(1.0) - dirt)) + F32(dirt_c * dirt)
+
+
+@njit(cache=True, inline="always")
+def _out_u8(x):
+    return np.uint8(min(max(x, 0.0), 255.0))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _hits_kernel(rc, R, centre, fx_px, res, n, n_lv, hits):
+    """Pass 1: per pixel ``hits[k] = (t, gx, gy, fp, tx, ty, lod, ground)`` (``tx, ty, lod``: of the grass tile).
+    Short, branch-free passes let the CPU overlap pixels (one long per-pixel body is latency-bound)."""
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    for k in range(rc.shape[0]):
+        q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
+        r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
+        r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
+        rz = q0 * R[2, 0] + q1 * R[2, 1] + q2 * R[2, 2]
+        norm = math.sqrt(r0 * r0 + r1 * r1 + rz * rz)
+        ground = rz > 1e-6
+        t = min(-cz / (rz if ground else 1.0), 1e5)
+        gx = cx + t * r0
+        gy = cy + t * r1
+        cos_inc = min(max(rz / norm, 0.02), 1.0)
+        fp = t * norm / fx_px / math.sqrt(cos_inc)
+        ratio = fp / res
+        lod = math.log2(ratio) if ratio > 1.0 else 0.0
+        hits[k, 0] = t
+        hits[k, 1] = gx
+        hits[k, 2] = gy
+        hits[k, 3] = fp
+        hits[k, 4] = _pmod(gy / res, n)
+        hits[k, 5] = _pmod(gx / res, n)
+        hits[k, 6] = min(max(lod, 0.0), n_lv - 1.0)
+        hits[k, 7] = 1.0 if ground else 0.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _level_kernel(tex, starts, sizes, hits, second, g):
+    """Pass 2 (``second`` False) and 3 (True): the finer / coarser of the two levels around each pixel's level
+    of detail, weighted, into ``g`` (``sample_tiled``'s sum, from the finer level up, in float32)."""
+    n_lv = starts.shape[0]
+    for k in range(hits.shape[0]):
+        if hits[k, 7] == 0.0:
+            continue
+        lod = hits[k, 6]
+        lvl = int(lod) + (1 if second else 0)
+        if lvl >= n_lv:
+            continue
+        w = F32(min(max(1.0 - abs(lod - lvl), 0.0), 1.0))
+        if w == 0.0:
+            if not second:
+                g[k, 0] = g[k, 1] = g[k, 2] = F32(0.0)
+            continue
+        inv = 1.0 / (1 << lvl)  # tx / 2**lvl, exactly
+        s0, s1, s2 = _bilinear_wrap(
+            tex, starts[lvl], sizes[lvl], F32(hits[k, 4] * inv - 0.5 + 0.5), F32(hits[k, 5] * inv - 0.5 + 0.5)
+        )
+        if second:
+            g[k, 0] = g[k, 0] + s0 * w
+            g[k, 1] = g[k, 1] + s1 * w
+            g[k, 2] = g[k, 2] + s2 * w
+        else:
+            g[k, 0] = F32(0.0) + s0 * w
+            g[k, 1] = F32(0.0) + s1 * w
+            g[k, 2] = F32(0.0) + s2 * w
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _macro_kernel(macro, macro_res, macro_n, ox, oy, tint, hits, g):
+    """Pass 4: the grass tinted and modulated by the macro map (brightness, dryness, dirt), in place."""
+    DR0, DR1, DR2 = F32(85.0), F32(145.0), F32(160.0)
+    DI0, DI1, DI2 = F32(75.0), F32(105.0), F32(130.0)
+    T0, T1, T2 = tint[0], tint[1], tint[2]
+    for k in range(hits.shape[0]):
+        if hits[k, 7] == 0.0:
+            continue
+        mx = F32(_pmod((hits[k, 2] + oy) / macro_res, macro_n))
+        my = F32(_pmod((hits[k, 1] + ox) / macro_res, macro_n))
+        m0, m1, m2 = _bilinear_wrap(macro, 0, macro_n, mx, my)
+        bright = F32(F32(1.0) + F32(0.12) * m0)
+        dry = min(max(F32((m1 - F32(0.7)) * F32(1.2)), F32(0.0)), F32(0.7))
+        dirt = min(max(F32((m2 - F32(1.3)) * F32(2.0)), F32(0.0)), F32(0.85))
+        g[k, 0] = _grass_mix(g[k, 0], T0, bright, dry, DR0, dirt, DI0)
+        g[k, 1] = _grass_mix(g[k, 1], T1, bright, dry, DR1, dirt, DI1)
+        g[k, 2] = _grass_mix(g[k, 2], T2, bright, dry, DR2, dirt, DI2)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def ground_kernel(
     rc, R, centre, fx_px, grass, g_starts, g_sizes, g_res, tint, macro, macro_res, macro_n, ox, oy,
     asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, shadow, width, height,
@@ -206,116 +312,104 @@ def ground_kernel(
     """Ground + sky of every pixel, darkened by ``shadow`` ``(H, W)``, clipped, ``(H, W, 3)`` uint8: what
     ``paint_ground`` then ``img *= 1 - 0.5 shadow; clip; astype(uint8)`` give (see the module docstring)."""
     out = np.empty((height, width, 3), np.uint8)
-    grass_s = np.empty(3, np.float32)
-    asph = np.empty(3, np.float32)
-    tmp = np.empty(3, np.float32)
-    mac = np.empty(3, np.float32)
-    col = np.empty(3, np.float64)
-    surf = np.empty(3, np.float64)
-    white = np.array([225.0, 228.0, 228.0], np.float32)
-    yellow = np.array([40.0, 190.0, 225.0], np.float32)
-    dry_c = np.array([85.0, 145.0, 160.0], np.float32)
-    dirt_c = np.array([75.0, 105.0, 130.0], np.float32)
-    haze_c = np.array([215.0, 205.0, 195.0])
-    sky_c = np.array([205.0, 150.0, 95.0])
-    haze32 = haze_c.astype(np.float32)
+    hits = np.empty((height * width, 8))
+    _hits_kernel(rc, R, centre, fx_px, g_res, g_sizes[0], g_starts.shape[0], hits)
+    grs = np.empty((height * width, 3), np.float32)
+    _level_kernel(grass, g_starts, g_sizes, hits, False, grs)
+    _level_kernel(grass, g_starts, g_sizes, hits, True, grs)
+    _macro_kernel(macro, macro_res, macro_n, ox, oy, tint, hits, grs)
+    WH0, WH1, WH2 = F32(225.0), F32(228.0), F32(228.0)  # road and lot markings
+    YE0, YE1, YE2 = F32(40.0), F32(190.0), F32(225.0)
+    DR0, DR1, DR2 = F32(85.0), F32(145.0), F32(160.0)
+    DI0, DI1, DI2 = F32(75.0), F32(105.0), F32(130.0)
+    HZ0, HZ1, HZ2 = 215.0, 205.0, 195.0
+    SK0, SK1, SK2 = 205.0, 150.0, 95.0
     n_roads = roads.shape[0]
     n_lots = lots.shape[0]
     wide = n_roads + n_lots > 0  # numpy's image is float64 after roads / lots, float32 otherwise
-    cx, cy, cz = centre[0], centre[1], centre[2]
     for v in range(height):
         for u in range(width):
             k = v * width + u
-            q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
-            r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
-            r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
-            rz = q0 * R[2, 0] + q1 * R[2, 1] + q2 * R[2, 2]
-            norm = math.sqrt(r0 * r0 + r1 * r1 + rz * rz)
             dark = F32(F32(1.0) - F32(0.5) * shadow[v, u])
-            if not rz > 1e-6:  # sky
+            t = hits[k, 0]
+            if hits[k, 7] == 0.0:  # sky
+                q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
+                r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
+                r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
+                rz = q0 * R[2, 0] + q1 * R[2, 1] + q2 * R[2, 2]
+                norm = math.sqrt(r0 * r0 + r1 * r1 + rz * rz)
                 elev = min(max(-rz / norm, 0.0), 1.0)
                 se = math.sqrt(elev)
-                for c in range(3):
-                    val = F32(haze_c[c] * (1.0 - se) + sky_c[c] * se)
-                    if wide:
-                        x = np.float64(val) * dark
-                    else:
-                        x = np.float64(F32(val * dark))
-                    out[v, u, c] = np.uint8(min(max(x, 0.0), 255.0))
-                continue
-            t = min(-cz / rz, 1e5)
-            gx = cx + t * r0
-            gy = cy + t * r1
-            cos_inc = min(max(rz / norm, 0.02), 1.0)
-            fp = t * norm / fx_px / math.sqrt(cos_inc)
-            # grass
-            _sample_pyramid(grass, g_starts, g_sizes, g_res, gx, gy, fp, grass_s, tmp)
-            mx = F32(_pmod((gy + oy) / macro_res, macro_n))
-            my = F32(_pmod((gx + ox) / macro_res, macro_n))
-            _bilinear_wrap(macro, 0, macro_n, mx, my, mac)
-            bright = F32(F32(1.0) + F32(0.12) * mac[0])
-            dry = min(max(F32((mac[1] - F32(0.7)) * F32(1.2)), F32(0.0)), F32(0.7))
-            dirt = min(max(F32((mac[2] - F32(1.3)) * F32(2.0)), F32(0.0)), F32(0.85))
-            for c in range(3):
-                g = F32(F32(grass_s[c] * tint[c]) * bright)
-                g = F32(g * F32(F32(1.0) - dry)) + F32(dry_c[c] * dry)
-                g = F32(g * F32(F32(1.0) - dirt)) + F32(dirt_c[c] * dirt)
-                col[c] = g
-            # roads and lots
-            if wide:
-                sampled = False
-                for i in range(n_roads):
-                    dx, dy = gx - roads[i, 0], gy - roads[i, 1]
-                    s = dx * roads[i, 2] + dy * roads[i, 3]
-                    cov = np.float64(F32(_cov(s, roads[i, 6] / 2.0, fp)))
-                    if cov == 0.0:
-                        continue
-                    if not sampled:
-                        _sample_pyramid(asphalt, a_starts, a_sizes, a_res, gx, gy, fp, asph, tmp)
-                        sampled = True
-                    a = dx * roads[i, 4] + dy * roads[i, 5]
-                    for c in range(3):
-                        surf[c] = asph[c]
-                    if roads[i, 7] != 0.0:
-                        e = _cov(abs(s) - (roads[i, 6] / 2.0 - 0.35), 0.08, fp)
-                        for c in range(3):
-                            surf[c] = surf[c] * (1 - e) + white[c] * e
-                    for j in range(int(roads[i, 8])):
-                        m = _cov(s - road_offs[i, j], 0.075, fp)
-                        if roads[i, 10] != 0.0:
-                            m = m * _cov((a % 9.0) - 1.5, 1.5, fp)
-                        for c in range(3):
-                            mc = yellow[c] if roads[i, 9] != 0.0 else white[c]
-                            surf[c] = surf[c] * (1 - m) + mc * m
-                    for c in range(3):
-                        col[c] = col[c] * (1 - cov) + surf[c] * cov
-                for i in range(n_lots):
-                    dx, dy = gx - lots[i, 0], gy - lots[i, 1]
-                    a = dx * lots[i, 2] + dy * lots[i, 3]
-                    s = dx * lots[i, 4] + dy * lots[i, 5]
-                    length, lw, depth, stall = lots[i, 6], lots[i, 7], lots[i, 8], lots[i, 9]
-                    cov = _cov(a, length / 2, fp) * _cov(s, lw / 2, fp)
-                    if cov == 0.0:
-                        continue
-                    if not sampled:
-                        _sample_pyramid(asphalt, a_starts, a_sizes, a_res, gx, gy, fp, asph, tmp)
-                        sampled = True
-                    row = abs(abs(s) - (lw / 2 - depth / 2))
-                    in_row = _cov(row, depth / 2, fp)
-                    sep = _cov(((a + length / 2) % stall) - stall / 2, stall / 2 - 0.07, fp)
-                    m = in_row * (1 - sep)
-                    for c in range(3):
-                        sc = asph[c] * (1 - m) + white[c] * m
-                        col[c] = col[c] * (1 - cov) + sc * cov
-            # haze, shadow, clip, truncate
-            haze = F32(1.0 - math.exp(-t / 350.0))
-            for c in range(3):
+                s0 = F32(HZ0 * (1.0 - se) + SK0 * se)
+                s1 = F32(HZ1 * (1.0 - se) + SK1 * se)
+                s2 = F32(HZ2 * (1.0 - se) + SK2 * se)
                 if wide:
-                    x = (col[c] * F32(F32(1.0) - haze) + F32(haze32[c] * haze)) * dark
+                    out[v, u, 0] = _out_u8(np.float64(s0) * dark)
+                    out[v, u, 1] = _out_u8(np.float64(s1) * dark)
+                    out[v, u, 2] = _out_u8(np.float64(s2) * dark)
                 else:
-                    g = F32(F32(F32(col[c]) * F32(F32(1.0) - haze)) + F32(haze32[c] * haze))
-                    x = np.float64(F32(g * dark))
-                out[v, u, c] = np.uint8(min(max(x, 0.0), 255.0))
+                    out[v, u, 0] = _out_u8(F32(s0 * dark))
+                    out[v, u, 1] = _out_u8(F32(s1 * dark))
+                    out[v, u, 2] = _out_u8(F32(s2 * dark))
+                continue
+            gx, gy, fp = hits[k, 1], hits[k, 2], hits[k, 3]
+            g0, g1, g2 = grs[k, 0], grs[k, 1], grs[k, 2]
+            haze = F32(1.0 - math.exp(-t / 350.0))
+            if not wide:
+                om = F32(F32(1.0) - haze)
+                out[v, u, 0] = _out_u8(F32(F32(F32(g0 * om) + F32(F32(HZ0) * haze)) * dark))
+                out[v, u, 1] = _out_u8(F32(F32(F32(g1 * om) + F32(F32(HZ1) * haze)) * dark))
+                out[v, u, 2] = _out_u8(F32(F32(F32(g2 * om) + F32(F32(HZ2) * haze)) * dark))
+                continue
+            # roads and lots (float64, as numpy's image is from here on)
+            c0, c1, c2 = np.float64(g0), np.float64(g1), np.float64(g2)
+            sampled = False
+            a0 = a1 = a2 = F32(0.0)
+            for i in range(n_roads):
+                dx, dy = gx - roads[i, 0], gy - roads[i, 1]
+                s = dx * roads[i, 2] + dy * roads[i, 3]
+                cov = np.float64(F32(_cov(s, roads[i, 6] / 2.0, fp)))
+                if cov == 0.0:
+                    continue
+                if not sampled:
+                    a0, a1, a2 = _sample_pyramid(asphalt, a_starts, a_sizes, a_res, gx, gy, fp)
+                    sampled = True
+                a = dx * roads[i, 4] + dy * roads[i, 5]
+                f0, f1, f2 = np.float64(a0), np.float64(a1), np.float64(a2)
+                if roads[i, 7] != 0.0:
+                    e = _cov(abs(s) - (roads[i, 6] / 2.0 - 0.35), 0.08, fp)
+                    f0, f1, f2 = _over(f0, WH0, e), _over(f1, WH1, e), _over(f2, WH2, e)
+                yellow = roads[i, 9] != 0.0
+                for j in range(int(roads[i, 8])):
+                    m = _cov(s - road_offs[i, j], 0.075, fp)
+                    if roads[i, 10] != 0.0:
+                        m = m * _cov((a % 9.0) - 1.5, 1.5, fp)
+                    if yellow:
+                        f0, f1, f2 = _over(f0, YE0, m), _over(f1, YE1, m), _over(f2, YE2, m)
+                    else:
+                        f0, f1, f2 = _over(f0, WH0, m), _over(f1, WH1, m), _over(f2, WH2, m)
+                c0, c1, c2 = _over(c0, f0, cov), _over(c1, f1, cov), _over(c2, f2, cov)
+            for i in range(n_lots):
+                dx, dy = gx - lots[i, 0], gy - lots[i, 1]
+                a = dx * lots[i, 2] + dy * lots[i, 3]
+                s = dx * lots[i, 4] + dy * lots[i, 5]
+                length, lw, depth, stall = lots[i, 6], lots[i, 7], lots[i, 8], lots[i, 9]
+                cov = _cov(a, length / 2, fp) * _cov(s, lw / 2, fp)
+                if cov == 0.0:
+                    continue
+                if not sampled:
+                    a0, a1, a2 = _sample_pyramid(asphalt, a_starts, a_sizes, a_res, gx, gy, fp)
+                    sampled = True
+                row = abs(abs(s) - (lw / 2 - depth / 2))
+                in_row = _cov(row, depth / 2, fp)
+                sep = _cov(((a + length / 2) % stall) - stall / 2, stall / 2 - 0.07, fp)
+                m = in_row * (1 - sep)
+                f0, f1, f2 = _over(np.float64(a0), WH0, m), _over(np.float64(a1), WH1, m), _over(np.float64(a2), WH2, m)
+                c0, c1, c2 = _over(c0, f0, cov), _over(c1, f1, cov), _over(c2, f2, cov)
+            om = np.float64(F32(F32(1.0) - haze))
+            out[v, u, 0] = _out_u8((c0 * om + F32(F32(HZ0) * haze)) * dark)
+            out[v, u, 1] = _out_u8((c1 * om + F32(F32(HZ1) * haze)) * dark)
+            out[v, u, 2] = _out_u8((c2 * om + F32(F32(HZ2) * haze)) * dark)
     return out
 
 
@@ -332,27 +426,30 @@ def lut_kernel(img, lut):
 
 
 @njit(cache=True, nogil=True)
-def noise_lut_kernel(img, lut, z, sigma):
-    """``clip(lut[c, img] + float32(0 + σ z), 0, 255)`` truncated to uint8 (``img`` uint8, no blur)."""
+def noise_lut_kernel(img, lut, rng, sigma):
+    """``clip(lut[c, img] + float32(rng.normal(0, σ)), 0, 255)`` truncated to uint8 (``img`` uint8, no blur).
+    numba's ``Generator.standard_normal`` is numpy's ziggurat on the same bit generator: the same draws in
+    the same (C) order as ``rng.normal(0.0, σ, img.shape)``, which is ``0 + σ · standard_normal``."""
     h, w = img.shape[0], img.shape[1]
     out = np.empty((h, w, 3), np.uint8)
     for v in range(h):
         for u in range(w):
             for c in range(3):
-                x = lut[c, img[v, u, c]] + np.float64(F32(0.0 + sigma * z[v, u, c]))
+                x = lut[c, img[v, u, c]] + np.float64(F32(0.0 + sigma * rng.standard_normal()))
                 out[v, u, c] = np.uint8(min(max(x, 0.0), 255.0))
     return out
 
 
 @njit(cache=True, nogil=True)
-def noise_kernel(f, z, sigma):
-    """``clip(f + float32(0 + σ z), 0, 255)`` truncated to uint8 (``f`` the blurred float32 frame)."""
+def noise_kernel(f, rng, sigma):
+    """``clip(f + float32(rng.normal(0, σ)), 0, 255)`` truncated to uint8 (``f`` the blurred float32 frame;
+    the draws as in :func:`noise_lut_kernel`)."""
     h, w = f.shape[0], f.shape[1]
     out = np.empty((h, w, 3), np.uint8)
     for v in range(h):
         for u in range(w):
             for c in range(3):
-                x = np.float64(f[v, u, c]) + np.float64(F32(0.0 + sigma * z[v, u, c]))
+                x = np.float64(f[v, u, c]) + np.float64(F32(0.0 + sigma * rng.standard_normal()))
                 out[v, u, c] = np.uint8(min(max(x, 0.0), 255.0))
     return out
 
@@ -422,7 +519,6 @@ def camera_effects_compiled(img: np.ndarray, rng: np.random.Generator, strength:
     if rng.random() < 0.1:  # a little motion blur
         f = cv2.filter2D(lut_kernel(img, lut) if f is None else f, -1, motion_kernel(rng))
     sigma = rng.uniform(1.0, 5.0) * strength
-    z = rng.standard_normal(img.shape)  # rng.normal(0, σ, shape) is 0 + σ · this, bit for bit
     if f is None:
-        return noise_lut_kernel(img, lut, z, float(sigma))
-    return noise_kernel(np.ascontiguousarray(f, np.float32), z, float(sigma))
+        return noise_lut_kernel(img, lut, rng, float(sigma))
+    return noise_kernel(np.ascontiguousarray(f, np.float32), rng, float(sigma))
