@@ -23,6 +23,7 @@ float64 rounding of intermediate values, a few pixels in a million). Compiled wi
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -53,11 +54,14 @@ F32 = np.float32
 
 #: columns of the road table (:func:`road_table`)
 ROAD_COLS = 12  # p0 (2), n (2), d (2), width, edge_lines, n_offsets, yellow, dashed, (spare)
-MAX_OFFSETS = 8
+#: the ground is painted in blocks of this many rows: each pass's per-pixel intermediates stay in the cache
+BLOCK_ROWS = 8
 
 
 def pack_pyramid(pyr: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A mip pyramid as one flat float32 array, the start of each level and its (square) size."""
+    if any(p.ndim != 3 or p.shape[0] != p.shape[1] or p.shape[2] != 3 for p in pyr):
+        raise ValueError("square (n, n, 3) tiles expected")
     sizes = np.array([p.shape[0] for p in pyr], np.int64)
     starts = np.zeros(len(pyr), np.int64)
     starts[1:] = np.cumsum([p.size for p in pyr])[:-1]
@@ -66,21 +70,20 @@ def pack_pyramid(pyr: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 def road_table(roads) -> tuple[np.ndarray, np.ndarray]:
-    """The roads' parameters, one row each, and their lane-line offsets (padded)."""
+    """The roads' parameters, one row each (:data:`ROAD_COLS`), and their lane-line offsets (padded)."""
+
+    def offsets(road) -> list[float]:
+        if road.lanes < 2:
+            return []
+        if road.lanes == 2:
+            return [0.0]
+        return [(k - (road.lanes - 1) / 2 + 0.5) * road.width / road.lanes for k in range(road.lanes - 1)]
+
+    offs_all = [offsets(r) for r in roads]
     tab = np.zeros((len(roads), ROAD_COLS), np.float64)
-    offs = np.zeros((len(roads), MAX_OFFSETS), np.float64)
-    for i, road in enumerate(roads):
+    offs = np.zeros((len(roads), max([1] + [len(o) for o in offs_all])), np.float64)
+    for i, (road, o) in enumerate(zip(roads, offs_all, strict=True)):
         n, d = road.n, road.d
-        if road.lanes >= 2:
-            o = (
-                [0.0]
-                if road.lanes == 2
-                else [(k - (road.lanes - 1) / 2 + 0.5) * road.width / road.lanes for k in range(road.lanes - 1)]
-            )
-        else:
-            o = []
-        if len(o) > MAX_OFFSETS:
-            raise ValueError(f"at most {MAX_OFFSETS + 1} lanes")
         offs[i, : len(o)] = o
         tab[i] = (
             road.p0[0], road.p0[1], n[0], n[1], d[0], d[1], road.width, float(road.edge_lines), len(o),
@@ -225,11 +228,12 @@ def _out_u8(x):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _hits_kernel(rc, R, centre, fx_px, res, n, n_lv, hits):
-    """Pass 1: per pixel ``hits[k] = (t, gx, gy, fp, tx, ty, lod, ground)`` (``tx, ty, lod``: of the grass tile).
-    Short, branch-free passes let the CPU overlap pixels (one long per-pixel body is latency-bound)."""
+def _hits_kernel(rc, R, centre, fx_px, res, n, n_lv, k0, hits):
+    """Pass 1: per pixel ``k0 + j`` ``hits[j] = (t, gx, gy, fp, tx, ty, lod, ground)`` (``tx, ty, lod``: of the
+    grass tile). Short passes let the CPU overlap pixels (one long per-pixel body is latency-bound)."""
     cx, cy, cz = centre[0], centre[1], centre[2]
-    for k in range(rc.shape[0]):
+    for j in range(hits.shape[0]):
+        k = k0 + j
         q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
         r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
         r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
@@ -243,14 +247,14 @@ def _hits_kernel(rc, R, centre, fx_px, res, n, n_lv, hits):
         fp = t * norm / fx_px / math.sqrt(cos_inc)
         ratio = fp / res
         lod = math.log2(ratio) if ratio > 1.0 else 0.0
-        hits[k, 0] = t
-        hits[k, 1] = gx
-        hits[k, 2] = gy
-        hits[k, 3] = fp
-        hits[k, 4] = _pmod(gy / res, n)
-        hits[k, 5] = _pmod(gx / res, n)
-        hits[k, 6] = min(max(lod, 0.0), n_lv - 1.0)
-        hits[k, 7] = 1.0 if ground else 0.0
+        hits[j, 0] = t
+        hits[j, 1] = gx
+        hits[j, 2] = gy
+        hits[j, 3] = fp
+        hits[j, 4] = _pmod(gy / res, n)
+        hits[j, 5] = _pmod(gx / res, n)
+        hits[j, 6] = min(max(lod, 0.0), n_lv - 1.0)
+        hits[j, 7] = 1.0 if ground else 0.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -312,12 +316,28 @@ def ground_kernel(
     """Ground + sky of every pixel, darkened by ``shadow`` ``(H, W)``, clipped, ``(H, W, 3)`` uint8: what
     ``paint_ground`` then ``img *= 1 - 0.5 shadow; clip; astype(uint8)`` give (see the module docstring)."""
     out = np.empty((height, width, 3), np.uint8)
-    hits = np.empty((height * width, 8))
-    _hits_kernel(rc, R, centre, fx_px, g_res, g_sizes[0], g_starts.shape[0], hits)
-    grs = np.empty((height * width, 3), np.float32)
-    _level_kernel(grass, g_starts, g_sizes, hits, False, grs)
-    _level_kernel(grass, g_starts, g_sizes, hits, True, grs)
-    _macro_kernel(macro, macro_res, macro_n, ox, oy, tint, hits, grs)
+    block = BLOCK_ROWS * width
+    hits_b = np.empty((block, 8))
+    grs_b = np.empty((block, 3), np.float32)
+    for v0 in range(0, height, BLOCK_ROWS):
+        v1 = min(v0 + BLOCK_ROWS, height)
+        nb = (v1 - v0) * width
+        hits = hits_b[:nb]
+        grs = grs_b[:nb]
+        _hits_kernel(rc, R, centre, fx_px, g_res, g_sizes[0], g_starts.shape[0], v0 * width, hits)
+        _level_kernel(grass, g_starts, g_sizes, hits, False, grs)
+        _level_kernel(grass, g_starts, g_sizes, hits, True, grs)
+        _macro_kernel(macro, macro_res, macro_n, ox, oy, tint, hits, grs)
+        _composite_kernel(
+            rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, shadow, hits, grs, v0, v1, out
+        )
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, shadow, hits, grs, v0, v1, out):
+    """Pass 5 of rows ``v0:v1``: roads and lots over the grass, haze or sky, shadow, clip, uint8."""
+    width = out.shape[1]
     WH0, WH1, WH2 = F32(225.0), F32(228.0), F32(228.0)  # road and lot markings
     YE0, YE1, YE2 = F32(40.0), F32(190.0), F32(225.0)
     DR0, DR1, DR2 = F32(85.0), F32(145.0), F32(160.0)
@@ -327,12 +347,13 @@ def ground_kernel(
     n_roads = roads.shape[0]
     n_lots = lots.shape[0]
     wide = n_roads + n_lots > 0  # numpy's image is float64 after roads / lots, float32 otherwise
-    for v in range(height):
+    for v in range(v0, v1):
         for u in range(width):
             k = v * width + u
+            j = k - v0 * width
             dark = F32(F32(1.0) - F32(0.5) * shadow[v, u])
-            t = hits[k, 0]
-            if hits[k, 7] == 0.0:  # sky
+            t = hits[j, 0]
+            if hits[j, 7] == 0.0:  # sky
                 q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
                 r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
                 r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
@@ -352,8 +373,8 @@ def ground_kernel(
                     out[v, u, 1] = _out_u8(F32(s1 * dark))
                     out[v, u, 2] = _out_u8(F32(s2 * dark))
                 continue
-            gx, gy, fp = hits[k, 1], hits[k, 2], hits[k, 3]
-            g0, g1, g2 = grs[k, 0], grs[k, 1], grs[k, 2]
+            gx, gy, fp = hits[j, 1], hits[j, 2], hits[j, 3]
+            g0, g1, g2 = grs[j, 0], grs[j, 1], grs[j, 2]
             haze = F32(1.0 - math.exp(-t / 350.0))
             if not wide:
                 om = F32(F32(1.0) - haze)
@@ -456,6 +477,26 @@ def noise_kernel(f, rng, sigma):
 
 # ---------------------------------------------------------------------------------------------------------
 # Python-facing wrappers
+
+
+@functools.cache
+def remap_matches_cv2() -> bool:
+    """Whether the kernels' bilinear sampling is this OpenCV's ``remap`` bit for bit (float lerp with FMAs,
+    OpenCV >= 4.11; older versions quantise the weights to 1/32). Where it is not, the camera paints the
+    ground with the numpy reference (``SyntheticCamera.compiled_ground``)."""
+    if not HAVE_NUMBA:
+        return False
+    rng = np.random.default_rng(1)
+    tex = rng.uniform(0, 255, (16, 16, 3)).astype(np.float32)
+    mx = rng.uniform(0.0, 16.0, (8, 16)).astype(np.float32)
+    my = rng.uniform(0.0, 16.0, (8, 16)).astype(np.float32)
+    want = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    flat, starts, sizes = pack_pyramid([tex])
+    hits = np.zeros((mx.size, 8))  # lod 0, ground
+    hits[:, 4], hits[:, 5], hits[:, 7] = mx.ravel(), my.ravel(), 1.0
+    got = np.empty((mx.size, 3), np.float32)
+    _level_kernel(flat, starts, sizes, hits, False, got)
+    return bool(np.array_equal(got.reshape(want.shape), want))
 
 
 def _packed(tb: TextureBank, kind: str, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -32,7 +32,8 @@ class SyntheticCamera:
 
     ``compiled``: paint the ground and apply the camera effects with the numba kernels of
     :mod:`~encircle.perception.render.compiled` (default where numba is installed) instead of the numpy
-    reference; the images agree to rounding (a few pixels in a million one grey level apart).
+    reference; the images agree to rounding (a few pixels in a million one grey level apart). The ground
+    kernel is used only where it reproduces this OpenCV's ``remap`` (>= 4.11), see ``compiled_ground``.
     """
 
     def __init__(
@@ -54,6 +55,7 @@ class SyntheticCamera:
         self.min_box_px = float(min_box_px)
         self.min_visible = float(min_visible)
         self.compiled = _compiled.HAVE_NUMBA if compiled is None else bool(compiled) and _compiled.HAVE_NUMBA
+        self.compiled_ground = self.compiled and _compiled.remap_matches_cv2()
 
     def render(
         self,
@@ -69,7 +71,7 @@ class SyntheticCamera:
         view = View(pos_ned, euler, self.intr, self.mount)
         W, H = self.intr.width, self.intr.height
         shadow = shadow_mask(view, layout, vehicles)
-        if self.compiled:
+        if self.compiled_ground:
             img = _compiled.paint_ground_u8(view, self.intr, self.textures, layout, shadow)
         else:
             img = paint_ground(view, self.intr, self.textures, layout)
