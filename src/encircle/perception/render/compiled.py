@@ -227,24 +227,60 @@ def _out_u8(x):
     return np.uint8(min(max(x, 0.0), 255.0))
 
 
+@njit(cache=True, inline="always")
+def _haze32(g, om, hz, haze, dark):
+    """Haze, shadow, clip and truncation of a float32 channel (numpy's float32 image)."""
+    return _out_u8(F32(F32(F32(g * om) + F32(F32(hz) * haze)) * dark))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _ray_hit(rc, R, centre, fx_px, k):
+    """``ground_hits`` of pixel ``k``: ``(ground, t, gx, gy, fp)`` (the ray turned by ``R``, met with z = 0)."""
+    q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
+    r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
+    r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
+    rz = q0 * R[2, 0] + q1 * R[2, 1] + q2 * R[2, 2]
+    norm = math.sqrt(r0 * r0 + r1 * r1 + rz * rz)
+    ground = rz > 1e-6
+    t = min(-centre[2] / (rz if ground else 1.0), 1e5)
+    gx = centre[0] + t * r0
+    gy = centre[1] + t * r1
+    cos_inc = min(max(rz / norm, 0.02), 1.0)
+    fp = t * norm / fx_px / math.sqrt(cos_inc)
+    return ground, t, gx, gy, fp
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _any_cover_kernel(rc, R, centre, fx_px, roads, lots):
+    """Which precision numpy's frame ends in: 0 no road or lot covers a pixel (``cov > 0``; ``_road`` /
+    ``_lot`` then return the float32 image unchanged), 1 only roads without edge and lane lines do (float32
+    blends), 2 float64 (a lot, or a road with lines: float64 coverages)."""
+    found = 0
+    for k in range(rc.shape[0]):
+        ground, t, gx, gy, fp = _ray_hit(rc, R, centre, fx_px, k)
+        if not ground:
+            continue
+        for i in range(roads.shape[0]):
+            s = (gx - roads[i, 0]) * roads[i, 2] + (gy - roads[i, 1]) * roads[i, 3]
+            if F32(_cov(s, roads[i, 6] / 2.0, fp)) > 0.0:
+                if roads[i, 7] != 0.0 or roads[i, 8] > 0:
+                    return 2
+                found = 1
+        for i in range(lots.shape[0]):
+            dx, dy = gx - lots[i, 0], gy - lots[i, 1]
+            a = dx * lots[i, 2] + dy * lots[i, 3]
+            s = dx * lots[i, 4] + dy * lots[i, 5]
+            if _cov(a, lots[i, 6] / 2, fp) * _cov(s, lots[i, 7] / 2, fp) > 0.0:
+                return 2
+    return found
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _hits_kernel(rc, R, centre, fx_px, res, n, n_lv, k0, hits):
     """Pass 1: per pixel ``k0 + j`` ``hits[j] = (t, gx, gy, fp, tx, ty, lod, ground)`` (``tx, ty, lod``: of the
     grass tile). Short passes let the CPU overlap pixels (one long per-pixel body is latency-bound)."""
-    cx, cy, cz = centre[0], centre[1], centre[2]
     for j in range(hits.shape[0]):
-        k = k0 + j
-        q0, q1, q2 = rc[k, 0], rc[k, 1], rc[k, 2]
-        r0 = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2]
-        r1 = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2]
-        rz = q0 * R[2, 0] + q1 * R[2, 1] + q2 * R[2, 2]
-        norm = math.sqrt(r0 * r0 + r1 * r1 + rz * rz)
-        ground = rz > 1e-6
-        t = min(-cz / (rz if ground else 1.0), 1e5)
-        gx = cx + t * r0
-        gy = cy + t * r1
-        cos_inc = min(max(rz / norm, 0.02), 1.0)
-        fp = t * norm / fx_px / math.sqrt(cos_inc)
+        ground, t, gx, gy, fp = _ray_hit(rc, R, centre, fx_px, k0 + j)
         ratio = fp / res
         lod = math.log2(ratio) if ratio > 1.0 else 0.0
         hits[j, 0] = t
@@ -316,6 +352,8 @@ def ground_kernel(
     """Ground + sky of every pixel, darkened by ``shadow`` ``(H, W)``, clipped, ``(H, W, 3)`` uint8: what
     ``paint_ground`` then ``img *= 1 - 0.5 shadow; clip; astype(uint8)`` give (see the module docstring)."""
     out = np.empty((height, width, 3), np.uint8)
+    # numpy's image is float64 once a road or lot covers a pixel, float32 otherwise (the rounding differs)
+    cover = _any_cover_kernel(rc, R, centre, fx_px, roads, lots) if roads.shape[0] + lots.shape[0] > 0 else 0
     block = BLOCK_ROWS * width
     hits_b = np.empty((block, 8))
     grs_b = np.empty((block, 3), np.float32)
@@ -329,14 +367,18 @@ def ground_kernel(
         _level_kernel(grass, g_starts, g_sizes, hits, True, grs)
         _macro_kernel(macro, macro_res, macro_n, ox, oy, tint, hits, grs)
         _composite_kernel(
-            rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, shadow, hits, grs, v0, v1, out
+            rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, cover, shadow, hits, grs, v0, v1, out
         )
     return out
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, shadow, hits, grs, v0, v1, out):
-    """Pass 5 of rows ``v0:v1``: roads and lots over the grass, haze or sky, shadow, clip, uint8."""
+def _composite_kernel(
+    rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, cover, shadow, hits, grs, v0, v1, out
+):  # fmt: skip
+    """Pass 5 of rows ``v0:v1``: roads and lots over the grass, haze or sky, shadow, clip, uint8. ``cover``
+    (:func:`_any_cover_kernel`): 0 no road or lot in view (skipped), 1 only ones that keep numpy's image
+    float32 (blended here in float64, rounded to float32: the rounding may differ), 2 the image is float64."""
     width = out.shape[1]
     WH0, WH1, WH2 = F32(225.0), F32(228.0), F32(228.0)  # road and lot markings
     YE0, YE1, YE2 = F32(40.0), F32(190.0), F32(225.0)
@@ -346,7 +388,6 @@ def _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs
     SK0, SK1, SK2 = 205.0, 150.0, 95.0
     n_roads = roads.shape[0]
     n_lots = lots.shape[0]
-    wide = n_roads + n_lots > 0  # numpy's image is float64 after roads / lots, float32 otherwise
     for v in range(v0, v1):
         for u in range(width):
             k = v * width + u
@@ -364,7 +405,7 @@ def _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs
                 s0 = F32(HZ0 * (1.0 - se) + SK0 * se)
                 s1 = F32(HZ1 * (1.0 - se) + SK1 * se)
                 s2 = F32(HZ2 * (1.0 - se) + SK2 * se)
-                if wide:
+                if cover == 2:
                     out[v, u, 0] = _out_u8(np.float64(s0) * dark)
                     out[v, u, 1] = _out_u8(np.float64(s1) * dark)
                     out[v, u, 2] = _out_u8(np.float64(s2) * dark)
@@ -376,13 +417,13 @@ def _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs
             gx, gy, fp = hits[j, 1], hits[j, 2], hits[j, 3]
             g0, g1, g2 = grs[j, 0], grs[j, 1], grs[j, 2]
             haze = F32(1.0 - math.exp(-t / 350.0))
-            if not wide:
+            if cover == 0:
                 om = F32(F32(1.0) - haze)
-                out[v, u, 0] = _out_u8(F32(F32(F32(g0 * om) + F32(F32(HZ0) * haze)) * dark))
-                out[v, u, 1] = _out_u8(F32(F32(F32(g1 * om) + F32(F32(HZ1) * haze)) * dark))
-                out[v, u, 2] = _out_u8(F32(F32(F32(g2 * om) + F32(F32(HZ2) * haze)) * dark))
+                out[v, u, 0] = _haze32(g0, om, HZ0, haze, dark)
+                out[v, u, 1] = _haze32(g1, om, HZ1, haze, dark)
+                out[v, u, 2] = _haze32(g2, om, HZ2, haze, dark)
                 continue
-            # roads and lots (float64, as numpy's image is from here on)
+            # roads and lots (float64)
             c0, c1, c2 = np.float64(g0), np.float64(g1), np.float64(g2)
             sampled = False
             a0 = a1 = a2 = F32(0.0)
@@ -427,7 +468,13 @@ def _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs
                 m = in_row * (1 - sep)
                 f0, f1, f2 = _over(np.float64(a0), WH0, m), _over(np.float64(a1), WH1, m), _over(np.float64(a2), WH2, m)
                 c0, c1, c2 = _over(c0, f0, cov), _over(c1, f1, cov), _over(c2, f2, cov)
-            om = np.float64(F32(F32(1.0) - haze))
+            om32 = F32(F32(1.0) - haze)
+            if cover == 1:
+                out[v, u, 0] = _haze32(F32(c0), om32, HZ0, haze, dark)
+                out[v, u, 1] = _haze32(F32(c1), om32, HZ1, haze, dark)
+                out[v, u, 2] = _haze32(F32(c2), om32, HZ2, haze, dark)
+                continue
+            om = np.float64(om32)
             out[v, u, 0] = _out_u8((c0 * om + F32(F32(HZ0) * haze)) * dark)
             out[v, u, 1] = _out_u8((c1 * om + F32(F32(HZ1) * haze)) * dark)
             out[v, u, 2] = _out_u8((c2 * om + F32(F32(HZ2) * haze)) * dark)
