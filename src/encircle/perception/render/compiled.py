@@ -7,9 +7,12 @@ a ``pow`` per sample). The kernels here do the same arithmetic in one pass per p
 
 * :func:`ground_kernel`: ray of the pixel (the cached camera-frame ray turned by the view), its ground hit
   and footprint, grass from the mip pyramid with the same per-pixel level of detail (the two levels around
-  it, bilinear with wrap, ``cv2.remap``'s ``INTER_LINEAR`` in OpenCV ≥ 4.11: ``lerp`` with fused
-  multiply-adds, emulated in float64), the macro map, roads and lots, haze or sky, the shadow, the clip and
-  the truncation to ``uint8``;
+  it, bilinear with wrap: ``cv2.remap``'s ``INTER_LINEAR`` of OpenCV >= 4.11, a ``lerp`` with fused
+  multiply-adds, bit for bit; :func:`remap_matches_cv2` checks this OpenCV), the macro map, roads and lots,
+  haze or sky, the shadow, the clip and the truncation to ``uint8``, in float32 where numpy's image is
+  float32. It runs as five short passes over blocks of :data:`BLOCK_ROWS` rows (ground hits, finer mip
+  level, coarser mip level, macro map, composite): one long per-pixel body was latency-bound (the CPU could
+  not overlap pixels), the short ones take about 15 % less time;
 * :func:`effects_lut` + :func:`effects_kernel`: gain, white balance and gamma of a ``uint8`` frame take 256
   values per channel (a table computed by the numpy expressions themselves); blur stays ``cv2`` (on float32);
   the noise is the same ``rng.normal(0, σ, shape)`` draw (``0 + σ · standard_normal``, bit for bit: numba's
@@ -123,7 +126,7 @@ if HAVE_NUMBA:
 
 else:  # pragma: no cover - numba is an optional extra
 
-    def _fma32(a, b, c):
+    def _fma32(a, b, c):  # type: ignore[misc]
         return F32(np.float64(a) * np.float64(b) + np.float64(c))
 
 
@@ -366,9 +369,7 @@ def ground_kernel(
         _level_kernel(grass, g_starts, g_sizes, hits, False, grs)
         _level_kernel(grass, g_starts, g_sizes, hits, True, grs)
         _macro_kernel(macro, macro_res, macro_n, ox, oy, tint, hits, grs)
-        _composite_kernel(
-            rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, cover, shadow, hits, grs, v0, v1, out
-        )
+        _composite_kernel(rc, R, asphalt, a_starts, a_sizes, a_res, roads, road_offs, lots, cover, shadow, hits, grs, v0, v1, out)
     return out
 
 
@@ -382,8 +383,6 @@ def _composite_kernel(
     width = out.shape[1]
     WH0, WH1, WH2 = F32(225.0), F32(228.0), F32(228.0)  # road and lot markings
     YE0, YE1, YE2 = F32(40.0), F32(190.0), F32(225.0)
-    DR0, DR1, DR2 = F32(85.0), F32(145.0), F32(160.0)
-    DI0, DI1, DI2 = F32(75.0), F32(105.0), F32(130.0)
     HZ0, HZ1, HZ2 = 215.0, 205.0, 195.0
     SK0, SK1, SK2 = 205.0, 150.0, 95.0
     n_roads = roads.shape[0]
@@ -556,10 +555,8 @@ def _packed(tb: TextureBank, kind: str, i: int) -> tuple[np.ndarray, np.ndarray,
     return hit
 
 
-def paint_ground_u8(
-    view: View, intr: CameraIntrinsics, tb: TextureBank, layout: WorldLayout, shadow: np.ndarray
-) -> np.ndarray:
-    """``clip(paint_ground(...) * (1 - 0.5 shadow), 0, 255).astype(uint8)`` in one compiled pass."""
+def paint_ground_u8(view: View, intr: CameraIntrinsics, tb: TextureBank, layout: WorldLayout, shadow: np.ndarray) -> np.ndarray:
+    """``clip(paint_ground(...) * (1 - 0.5 shadow), 0, 255).astype(uint8)``, compiled (:func:`ground_kernel`)."""
     W, H = int(intr.width), int(intr.height)
     rc, _ = _camera_rays(intr, W, H, 1)
     gi = layout.grass_variant % len(tb.grass)
