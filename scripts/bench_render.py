@@ -1,7 +1,7 @@
 """Cost of one 640×480 ``SyntheticCamera.render``: the numpy reference vs the compiled (numba) ground and
 camera effects, interleaved in the same run (docs/performance.md, "Synthetic camera").
 
-    PYTHONPATH=src python scripts/bench_render.py [--frames 20]
+    PYTHONPATH=src python scripts/bench_render.py [--frames 20] [--cv2-threads 1]
 
 Scenes: ``recon`` is what the reconnaissance agent's frame source renders (empty layout, one car,
 pose (0, 0, -16), camera noise on); ``layouts`` are random training-set scenes (roads, lots, sheds, trees,
@@ -79,7 +79,10 @@ def _scene(intr, tb, mount, pos, eul, veh, lay, n: int, parts: bool):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--cv2-threads", type=int, default=None, help="cv2.setNumThreads (1: every step on one thread)")
     args = ap.parse_args()
+    if args.cv2_threads is not None:
+        cv2.setNumThreads(args.cv2_threads)
     n = args.frames
     intr = CameraIntrinsics.from_fov(640, 480, 70.0)
     tb = TextureBank(3)

@@ -1,6 +1,6 @@
 """Synthetic camera: renders RGB frames of ground vehicles seen from a reconnaissance quadrotor.
 
-Pure numpy + OpenCV, CPU only, deterministic for a seed. Used (a) as a training-data generator for the
+numpy + OpenCV (+ numba kernels where installed), CPU only, deterministic for a seed. Used (a) as a training-data generator for the
 default YOLOv5s detector (YOLO-format labels + true vehicle positions per frame) and (b) by the simulator's
 optional render→detect path (:func:`render_targets` / :class:`SyntheticCamera`).
 
@@ -18,6 +18,10 @@ frame), module by module:
    and sheds as shaded 3-D boxes (the 8 corners projected by the camera model, visible faces only, Lambert
    shading, near-plane clipping), with glass/windshield/wheel-strip decorations; trees as shaded blobs.
 4. **Camera effects** (``effects``): exposure/white-balance jitter, blur, sensor noise.
+
+The ground (1, 2's darkening) and the camera effects (4) run as numba kernels where numba is installed
+(``compiled``: the same images to rounding, ``docs/performance.md`` "Synthetic camera"); the numpy modules
+stay the reference and the fallback (``SyntheticCamera(compiled=False)``).
 
 Labels (``labels``) come from an id buffer drawn in the same order: a vehicle's box is the extent of its
 *visible* pixels; vehicles less than ``min_visible`` visible (occluded / truncated) or smaller than
