@@ -3,7 +3,7 @@
 :func:`~encircle.perception.render.ground.paint_ground` (+ the shadow darkening and the cast to ``uint8`` in
 :meth:`SyntheticCamera.render`) and :func:`~encircle.perception.render.effects.camera_effects` make several
 whole-frame numpy passes each (ray–ground hits, two ``cv2.remap`` per mip level, temporaries per road, haze,
-a ``pow`` per sample). The kernels here do the same arithmetic in one pass per pixel:
+a ``pow`` per sample). The kernels here do the same arithmetic, a pixel at a time:
 
 * :func:`ground_kernel`: ray of the pixel (the cached camera-frame ray turned by the view), its ground hit
   and footprint, grass from the mip pyramid with the same per-pixel level of detail (the two levels around
@@ -13,15 +13,16 @@ a ``pow`` per sample). The kernels here do the same arithmetic in one pass per p
   float32. It runs as five short passes over blocks of :data:`BLOCK_ROWS` rows (ground hits, finer mip
   level, coarser mip level, macro map, composite): one long per-pixel body was latency-bound (the CPU could
   not overlap pixels), the short ones take about 15 % less time;
-* :func:`effects_lut` + :func:`effects_kernel`: gain, white balance and gamma of a ``uint8`` frame take 256
+* :func:`effects_lut` + :func:`noise_lut_kernel` / :func:`noise_kernel`: gain, white balance and gamma of a ``uint8`` frame take 256
   values per channel (a table computed by the numpy expressions themselves); blur stays ``cv2`` (on float32);
   the noise is the same ``rng.normal(0, σ, shape)`` draw (``0 + σ · standard_normal``, bit for bit: numba's
   ``Generator.standard_normal`` is numpy's ziggurat on the same bit generator, three times as fast here),
   drawn, added and clipped in the same pass.
 
 The numpy code stays the reference and the fallback without numba (the ``fast`` extra);
-``tests/unit/test_render_compiled.py`` holds the two within one grey level (the differences are float32 /
-float64 rounding of intermediate values, a few pixels in a million). Compiled with ``cache=True``.
+``tests/unit/test_render_compiled.py`` compares the two: without camera noise the images are equal bit for
+bit, with it a few values in a million are one grey level apart (the float32 blur). Compiled with
+``cache=True``.
 """
 
 from __future__ import annotations
