@@ -524,3 +524,15 @@ def _warm_once() -> None:
         bb.swarm(np.zeros((6, 3)), close, vel)
     for v_cap in (None, 1.0):
         priority_accel(vel, -vel, vel, 6.0, 0.05, v_cap, cap_the_sum=v_cap is not None)
+    # the synthetic camera's compiled ground and camera effects (a reconnaissance agent's frames): a tiny
+    # frame in float32 (grass only) and one in float64 (a road covers pixels), with camera noise drawn
+    # with and without the blur (the effects' two noise kernels)
+    from encircle.perception.camera import CameraIntrinsics
+    from encircle.perception.render import SyntheticCamera
+    from encircle.perception.render.scene import Road, VehicleTarget, WorldLayout
+
+    cam = SyntheticCamera(CameraIntrinsics.from_fov(64, 48, 70.0), seed=0)
+    car = [VehicleTarget((10.0, 0.0, 0.0))]
+    for layout in (WorldLayout(), WorldLayout(roads=[Road(np.array([10.0, 0.0]), 0.0, 7.0)])):
+        for seed in range(6):
+            cam.render((0.0, 0.0, -10.0), (0.0, 0.0, 0.0), car, layout=layout, noise_seed=seed)
