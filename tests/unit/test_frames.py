@@ -31,6 +31,7 @@ INTR = CameraIntrinsics.from_fov(640, 480, 70.0)
 MOUNT = CameraMount(45.0)
 FPS = 10.0
 N_FRAMES = 12
+SLOW = 4.0  # the camera-source copy of the clip plays 4x slower (clip_slow.avi)
 
 
 def _car_at(t):
@@ -50,7 +51,8 @@ def clip(tmp_path_factory):
     cam = SyntheticCamera(INTR, MOUNT, seed=5)
     (d / "frames").mkdir()
     vw = cv2.VideoWriter(str(d / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (640, 480))
-    assert vw.isOpened()
+    slow = cv2.VideoWriter(str(d / "clip_slow.avi"), cv2.VideoWriter_fourcc(*"MJPG"), FPS / SLOW, (640, 480))
+    assert vw.isOpened() and slow.isOpened()
     times = np.arange(N_FRAMES) / FPS
     for t in times:
         pos, e = _pose_at(t)
@@ -59,7 +61,9 @@ def clip(tmp_path_factory):
         ).image
         cv2.imwrite(str(d / "frames" / f"frame_{t:07.3f}.png"), img)
         vw.write(img)
+        slow.write(img)
     vw.release()
+    slow.release()
     tt = np.arange(-0.5, N_FRAMES / FPS + 0.5, 0.05)
     lla = ned_to_geodetic(np.array([_pose_at(t)[0] for t in tt]), ORG)
     with (d / "tel.csv").open("w", newline="") as f:
@@ -91,12 +95,14 @@ def _video(clip, kind, speed=1.0):
     return src, (lambda k: None), t0
 
 
-def _camera(clip):
+def _camera(clip, slow: float = 1.0):
+    """The clip through OpenCV as a camera; ``slow``: the copy written at FPS / SLOW (the same frames, the
+    world ``slow`` times slower: clip time = (capture time − t0) / slow)."""
     tel = TelemetryBuffer()
     t0 = time.time()
     for t in np.arange(-0.5, N_FRAMES / FPS + 1.0, 0.05):  # the agent's own telemetry, on its clock
-        tel.push(t0 + t, *_pose_at(t))
-    src = CameraFrameSource(str(clip / "clip.avi"), tel, INTR, MOUNT)
+        tel.push(t0 + t * slow, *_pose_at(t))
+    src = CameraFrameSource(str(clip / ("clip.avi" if slow == 1.0 else "clip_slow.avi")), tel, INTR, MOUNT)
     return src, (lambda k: None), t0
 
 
@@ -218,7 +224,7 @@ def test_onboard_chain_localizes_the_car(kind, clip):
         pytest.skip("shipped YOLOv5s model missing")
     scn = load_scenario("paper-localize-track", {"perception.detector": "yolo"})
     speed = 0.25  # YOLO takes 0.1-0.4 s a frame on a loaded 2-core machine: play the clip slower
-    src, _, t0 = _video(clip, "video", speed) if kind == "video" else _camera(clip)
+    src, _, t0 = _video(clip, "video", speed) if kind == "video" else _camera(clip, SLOW)
     sent = []
     rp = ReconPerception(scn, 0, src, sent.append, time.time, np.random.default_rng(0), detector="yolo")
     end = time.time() + 15
@@ -226,11 +232,11 @@ def test_onboard_chain_localizes_the_car(kind, clip):
         rp.step()
         time.sleep(0.01)
     src.close()
-    # the camera plays the clip at its own rate (1.2 s): on a loaded machine YOLO may see only one frame
-    need = 3 if kind == "video" else 1
-    assert rp.stats.frames >= need and len(sent) >= need, rp.summary()
+    # a track is published from its third detection: both sources play the clip slowly enough for three
+    # frames at 0.4 s each (video at speed 0.25, the camera's copy at FPS / SLOW)
+    assert rp.stats.frames >= 3 and len(sent) >= (3 if kind == "video" else 1), rp.summary()
     for m in sent:
-        tc = (m.timestamp - t0) * (speed if kind == "video" else 1.0)  # time of validity on the clip's time base
+        tc = (m.timestamp - t0) * (speed if kind == "video" else 1.0 / SLOW)  # time of validity on the clip's time base
         assert np.hypot(*(np.array(m.p_ned[:2]) - _car_at(tc)[:2])) < 1.0, (tc, m.p_ned)
         C = np.array(m.covariance())
         assert C[0, 0] > 0 and C[1, 1] > 0 and np.all(np.linalg.eigvalsh(C) > -1e-12)
