@@ -197,6 +197,9 @@ class GroundStation:
         self._own_link = (0, 0)  # (takeovers, short connections in a row) of the own client, last seen
         self.agents = {i: AgentMonitor(i, name) for i, name in enumerate(self.m.ids)}
         self.events: list[dict] = []
+        #: mission time (s) after which targets are no longer flagged lost or back: the reconnaissance agents
+        #: stop at the mission's end, and the silence after it is not a loss (free-running: set by the loop)
+        self.mission_end_s: float | None = None
         self.pending: dict[int, PendingCommand] = {}
         self.estimates: dict[tuple[int, int], tuple[float, TargetEstimateMessage]] = {}  # (source, target) -> newest
         self._init_tracks(self.target_lost_s)
@@ -442,7 +445,11 @@ class GroundStation:
         r["n"] += 1
 
     def _track_status(self, now: float) -> None:
-        """Flag a designated target lost (no estimate received for ``target_lost_s``) or back, once each."""
+        """Flag a designated target lost (no estimate received for ``target_lost_s``) or back, once each
+        (not after :attr:`mission_end_s`)."""
+        mt = self.mission_time(now)
+        if self.mission_end_s is not None and mt is not None and mt > self.mission_end_s:
+            return
         for j in range(len(self.m.targets)):
             st = self.watch.target_state(j, now)[3]
             old = self.track_status.get(j, "none")
@@ -723,6 +730,7 @@ def _ground_loop(gs: GroundStation, scn: Scenario, start: float, dur: float, loc
     """Monitor and command until the end: free-running until ``start + dur``; lockstep at the swarm's own
     pace, until every agent has sent its last state (or is lost)."""
     if not lockstep:
+        gs.mission_end_s = dur
         gs.run(start + dur + 1.0, schedule, stop=lambda: stop["flag"], hook=hook)
         return
     K = int(round(scn.duration_s / scn.control.period_s))
