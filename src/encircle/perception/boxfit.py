@@ -236,7 +236,17 @@ def refine_by_box_fit(
         if not np.all(np.isfinite(pts[q])) or x1 <= border_px or y1 <= border_px or x2 >= W - border_px or y2 >= H - border_px:
             continue
         size = (sizes or {}).get(int(d.class_id)) or NOMINAL_SIZE_LWH.get(int(d.class_id), NOMINAL_SIZE_LWH[0])
-        f = fit_box(d.box_xyxy, d.class_id, pos_ned, euler, intr, mount, pts[q, :2], size_lwh=tuple(size), ground_z=ground_z)
+        f = fit_box(
+            d.box_xyxy,
+            d.class_id,
+            pos_ned,
+            euler,
+            intr,
+            mount,
+            pts[q, :2],
+            size_lwh=(float(size[0]), float(size[1]), float(size[2])),
+            ground_z=ground_z,
+        )
         L = size[0]
         if f.ok and np.hypot(*(f.position_ned[:2] - pts[q, :2])) < 0.5 * L:
             pts[q, :2] = f.position_ned[:2]
