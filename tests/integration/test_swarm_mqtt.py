@@ -83,12 +83,15 @@ def test_free_running_metrics_match_simulation(tmp_path):
     diff = np.linalg.norm(res.log.pos - sim.log.pos, axis=2).max()
     assert m["collisions"] == 0
     assert m["encirclement_time_s"] is not None and ms["encirclement_time_s"] is not None
+    assert any(p.suffix == ".png" for p in out.iterdir())
+    overruns = [a["overruns"] for a in m["swarm"]["agents"].values()]
+    periods = len(overruns) * round(scn.duration_s / scn.control.period_s)
+    if sum(overruns) > 0.02 * periods:  # the bounds below are those of timing alone, at real time
+        pytest.skip(f"the machine too loaded for real time: {sum(overruns)} overruns in {periods} agent-periods {overruns}")
     d_enc = abs(m["encirclement_time_s"] - ms["encirclement_time_s"])
     d_err = abs(m["max_tracking_error_m"] - ms["max_tracking_error_m"])
     d_min = abs(m["min_distance_m"] - ms["min_distance_m"])
-    assert d_enc <= 0.5 and d_err <= 0.05 and d_min <= 0.1, (d_enc, d_err, d_min)
-    assert any(p.suffix == ".png" for p in out.iterdir())
-    overruns = [a["overruns"] for a in m["swarm"]["agents"].values()]
+    assert d_enc <= 0.5 and d_err <= 0.05 and d_min <= 0.1, (d_enc, d_err, d_min, overruns)
     print(
         f"\nfree-running vs simulation: trajectories {diff:.3g} m, encirclement {m['encirclement_time_s']} vs {ms['encirclement_time_s']} s, "
         f"max err {m['max_tracking_error_m']:.4f} vs {ms['max_tracking_error_m']:.4f} m, min dist "
