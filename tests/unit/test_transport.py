@@ -325,3 +325,22 @@ def test_validators_take_estimates_as_late_as_the_latency_allowance():
         )
         res = a.validator.validate(target_topic("encircle", 1), encode(msg))
         assert res.ok is ok, (over, res.reason)
+
+
+def test_stop_loop_survives_the_network_thread_ending_meanwhile():
+    """paho's loop_stop checks its thread, then joins it; the thread sets it to None as it ends (after a
+    DISCONNECT). stop_loop takes that race's AttributeError for what it is, and only that one."""
+    from encircle.comms.mqtt_client import stop_loop
+
+    class Ended:  # the thread ended between loop_stop's check and its join
+        _thread = None
+
+        def loop_stop(self):
+            raise AttributeError("'NoneType' object has no attribute 'join'")
+
+    class Broken(Ended):  # an AttributeError with the thread still there is a real error
+        _thread = object()
+
+    stop_loop(Ended())
+    with pytest.raises(AttributeError):
+        stop_loop(Broken())

@@ -58,6 +58,19 @@ def _utf8_len(s: str) -> int:
     return len(s.encode("utf-8"))
 
 
+def stop_loop(client: mqtt.Client) -> None:
+    """``client.loop_stop()``, safe against its network thread ending meanwhile: paho's ``loop_stop``
+    checks its thread and then joins it, and the thread sets it to None as it ends (after a DISCONNECT,
+    or a lost connection), so between the two the join raised ``AttributeError: 'NoneType' object has
+    no attribute 'join'`` (an agent exited with code 1 at its mission's end in a CI run). A thread that
+    is gone needs no join."""
+    try:
+        client.loop_stop()
+    except AttributeError:
+        if getattr(client, "_thread", None) is not None:  # not that race: a real error
+            raise
+
+
 class MqttClient:
     def __init__(
         self,
@@ -156,7 +169,7 @@ class MqttClient:
         self._stopping = True
         if self._started:
             self._c.disconnect()
-            self._c.loop_stop()
+            stop_loop(self._c)
             self._started = False
         self.connected.clear()
 

@@ -371,8 +371,10 @@ class MqttTransport:
     def kill(self) -> None:
         """Stop the network loop and close the socket without an MQTT DISCONNECT, as a killed process
         does: the broker notices the lost connection and publishes the last will."""
+        from encircle.comms.mqtt_client import stop_loop
+
         paho = self.client.paho
-        paho.loop_stop()
+        stop_loop(paho)
         sock = paho.socket()
         if sock is not None:
             sock.close()
