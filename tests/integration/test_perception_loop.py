@@ -139,6 +139,18 @@ def test_paper_localize_track_seed_5_tracking_with_the_eta_2_gains():
 from encircle.perception.yolo_onnx import default_model_path  # noqa: E402
 
 
+def _yolo_on_r2(duration_s: float, every_n: int):
+    """paper-localize-track with r2 on the shipped YOLO model every ``every_n`` periods (point mass, no frames saved)."""
+    over = {
+        "duration_s": duration_s,
+        "vehicle.model": "point_mass",
+        "perception.detector": "yolo",
+        "perception.yolo": {"sources": ["r2"], "every_n": every_n},
+        "perception.frames_to_save": 0,
+    }
+    return load_scenario("paper-localize-track", over)
+
+
 @pytest.fixture(scope="module")
 def yolo_run():
     """The full path for group G2: the synthetic camera renders r2's frames, YOLOv5s detects, localize, filter;
@@ -146,14 +158,7 @@ def yolo_run():
     ignored ``every_n``, so the ``every_n: 10`` this fixture asked for also ran at 20 Hz)."""
     if not default_model_path().exists():
         pytest.skip("shipped YOLOv5s model not built yet (scripts/train_detector.py)")
-    over = {
-        "duration_s": 8.0,
-        "vehicle.model": "point_mass",
-        "perception.detector": "yolo",
-        "perception.yolo": {"sources": ["r2"], "every_n": 1},
-        "perception.frames_to_save": 0,
-    }
-    res = simulate(load_scenario("paper-localize-track", over))
+    res = simulate(_yolo_on_r2(8.0, every_n=1))
     return res, compute_metrics(res)
 
 
@@ -192,14 +197,7 @@ def test_yolo_every_n_sets_the_simulated_detection_rate():
     ran YOLO every period, which made the in-process YOLO figure (20 Hz) look like one at the rate asked for."""
     if not default_model_path().exists():
         pytest.skip("shipped YOLOv5s model not built yet (scripts/train_detector.py)")
-    over = {
-        "duration_s": 3.0,
-        "vehicle.model": "point_mass",
-        "perception.detector": "yolo",
-        "perception.yolo": {"sources": ["r2"], "every_n": 10},
-        "perception.frames_to_save": 0,
-    }
-    scn = load_scenario("paper-localize-track", over)
+    scn = _yolo_on_r2(3.0, every_n=10)
     res = simulate(scn)
     pl = res.extra["perception"]
     raw = pl.arrays()["raw"]

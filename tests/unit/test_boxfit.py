@@ -23,6 +23,15 @@ def _view(rng, alt_range=(6.0, 18.0)):
     return pos, eul, gp
 
 
+def _clear_label_box(cam, pos, eul, v, noise_seed):
+    """The rendered label box of vehicle ``v`` if it is labelled and clear of the image border, else None."""
+    labs = [lb for lb in cam.render(pos, eul, [v], noise_seed=noise_seed).labels if lb.labelled]
+    if not labs:
+        return None
+    box = labs[0].box_xyxy
+    return None if box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478 else box
+
+
 def test_fit_recovers_an_exact_box():
     rng = np.random.default_rng(1)
     done = 0
@@ -65,11 +74,8 @@ def test_fit_beats_the_box_centre_on_rendered_frames():
     for trial in range(40):
         pos, eul, gp = _view(rng)
         v = random_vehicle(rng, gp, rng.uniform(-np.pi, np.pi), target_id=0)
-        labs = [lb for lb in cam.render(pos, eul, [v], noise_seed=trial).labels if lb.labelled]
-        if not labs:
-            continue
-        box = labs[0].box_xyxy
-        if box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478:
+        box = _clear_label_box(cam, pos, eul, v, trial)
+        if box is None:
             continue
         c = np.array([[(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]])
         p0, _ = localize_pixels_nan(c, pos[None], eul[None], INTR, MOUNT, target_height_m=v.height, iota_ht=0.5)
@@ -106,11 +112,8 @@ def test_image_boxes_in_pixel_centre_coordinates_localize_without_range_bias():
         v = VehicleTarget(
             (float(gp[0]), float(gp[1]), 0.0), float(rng.uniform(-np.pi, np.pi)), *size, class_id=0, colour=None, target_id=0
         )
-        labs = [lb for lb in cam.render(pos, eul, [v], noise_seed=trial).labels if lb.labelled]
-        if not labs:
-            continue
-        box = labs[0].box_xyxy
-        if box[0] <= 2 or box[1] <= 2 or box[2] >= 638 or box[3] >= 478:
+        box = _clear_label_box(cam, pos, eul, v, trial)
+        if box is None:
             continue
         for edges, out in ((False, along_edge), (True, along_centre)):
             d = Detection.from_box(0, "car", 1.0, box, pixel_edges=edges)
